@@ -1,0 +1,445 @@
+"""The contact-task environment every task of the suite derives from (SPEC section 3).
+
+One `step` is one 30 Hz control period: the action (a target wrist pose for the impedance
+controller) is checked, clipped to the task workspace, and held while physics runs at 480 Hz;
+the wrist wrench is sampled at 120 Hz (four samples a step), tared and low-passed causally;
+the three cameras render once. A task file supplies the scene, the controlled variation, the
+perturbation, the per-tick task physics (erasing, peeling, ...) and the success rule.
+
+Failure rules common to all tasks (a task adds its own, e.g. jammed or toppled):
+  over_force    contact normal force above the task's limit at any wrench tick
+  lost_contact  contact was made, then absent for `lost_contact_s` while the task is unfinished
+  timeout       the time limit passed first
+"""
+
+from __future__ import annotations
+
+import os
+import string
+from dataclasses import dataclass, field, fields
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: no helper threads, measured fastest here
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from fawam.signal import Tare, WrenchFilter
+from fawam.sim.robot import (CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ, WRENCH_PER_CONTROL,
+                             ImpedanceGains, ToolSpec, euler_xyz_to_mat, robot_xml)
+from fawam.sim.sensors import WrenchNoise, WrenchSensor
+
+CAMERAS = ("wrist", "front", "top")
+FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
+CONTACT_THRESHOLD_N = 0.5
+INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings shared by every task. Saved with every episode."""
+
+    image_width: int = 128
+    image_height: int = 96
+    cameras: tuple[str, ...] = CAMERAS
+    render: bool = True
+    perturbation: bool = False
+    time_limit_s: float = 60.0
+    wrench_history: int = 60               # 0.5 s at 120 Hz, the force encoder's window
+    filter_cutoff_hz: float = 10.0
+    lost_contact_s: float = 2.0
+    noise: WrenchNoise = field(default_factory=WrenchNoise)
+    gains: ImpedanceGains = field(default_factory=ImpedanceGains)
+
+    def validate(self) -> None:
+        if not (16 <= self.image_width <= 256 and 16 <= self.image_height <= 192):
+            raise ValueError(f"image size {self.image_width}x{self.image_height} outside 16x16..256x192")
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if unknown or len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"cameras {self.cameras} must be distinct names from {CAMERAS}")
+        if not 1.0 <= self.time_limit_s <= 600.0:
+            raise ValueError(f"time_limit_s={self.time_limit_s} outside [1, 600]")
+        if self.wrench_history < 1:
+            raise ValueError("wrench_history must be >= 1")
+        if not 0 < self.filter_cutoff_hz < WRENCH_HZ / 2:
+            raise ValueError(f"filter_cutoff_hz={self.filter_cutoff_hz} outside (0, {WRENCH_HZ / 2})")
+        self.noise.validate()
+        self.gains.validate()
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.__dict__.copy() if hasattr(v, "__dataclass_fields__") else (list(v) if isinstance(v, tuple) else v)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SimConfig":
+        known = {f.name for f in fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise ValueError(f"unknown SimConfig keys {sorted(extra)}; valid: {sorted(known)}")
+        kw = dict(d)
+        if "noise" in kw:
+            kw["noise"] = WrenchNoise(**kw["noise"])
+        if "gains" in kw:
+            kw["gains"] = ImpedanceGains(**kw["gains"])
+        if "cameras" in kw:
+            kw["cameras"] = tuple(kw["cameras"])
+        return cls(**kw)
+
+
+def lookat_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> str:
+    """MuJoCo camera `xyaxes` for a camera at `pos` looking at `target`."""
+    pos, target, up = map(np.asarray, (pos, target, up))
+    fwd = target - pos
+    fwd = fwd / np.linalg.norm(fwd)
+    x = np.cross(fwd, up)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+    x = x / np.linalg.norm(x)
+    y = np.cross(x, fwd)
+    return " ".join(f"{v:.5f}" for v in np.concatenate([x, y]))
+
+
+class ContactTaskEnv(gym.Env):
+    """Base class: physics, sensing, cameras, action checking and common failure rules."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+
+    # ---- what a task defines -------------------------------------------------------------
+    task_name: str = ""
+    instruction: str = ""
+    variation_ranges: dict[str, tuple[float, float]] = {}
+    perturbation_time_range_s: tuple[float, float] = (4.0, 8.0)
+    perturbation_duration_s: float = 0.5
+    max_force_n: float = 60.0
+    workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
+    workspace_hi = np.array([0.3, 0.3, 0.4, 0.6, 0.6, 0.6])
+    home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
+    scene_center = np.array([0.0, 0.0, 0.05])
+    tool: ToolSpec
+
+    def scene_xml(self) -> str:
+        """Worldbody XML of the task's objects (static or mocap bodies)."""
+        raise NotImplementedError
+
+    def contact_xml(self) -> str:
+        """Explicit <pair> elements between tool and task geoms (SPEC: explicit contact pairs)."""
+        raise NotImplementedError
+
+    def sample_perturbation(self, rng: np.random.Generator) -> dict[str, float]:
+        return {}
+
+    def reset_task(self, variation: dict[str, float]) -> None:
+        raise NotImplementedError
+
+    def apply_perturbation(self, frac: float) -> None:
+        """Move the scene a fraction `frac` in [0, 1] of the way to the perturbed geometry."""
+
+    def task_tick(self, contact_n: float) -> None:
+        """Task physics at the wrench rate (erase cells, peel tiles, ...)."""
+
+    def task_status(self) -> tuple[bool, str | None]:
+        """(success, failure reason or None), checked every wrench tick."""
+        raise NotImplementedError
+
+    def progress(self) -> float:
+        return 0.0
+
+    def geometry(self) -> dict:
+        """Privileged geometry (true values) for the scripted experts and the operator."""
+        raise NotImplementedError
+
+    # ---- construction ----------------------------------------------------------------------
+    def __init__(self, config: SimConfig | None = None, render_mode: str | None = None, **overrides):
+        config = config or SimConfig()
+        if overrides:
+            config = SimConfig.from_dict({**config.to_dict(), **overrides})
+        config.validate()
+        self.config = config
+        self.render_mode = render_mode
+        self.model = mujoco.MjModel.from_xml_string(self._build_xml())
+        self.data = mujoco.MjData(self.model)
+        self._tool_geoms = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                                     for g in self.tool.contact_geoms])
+        if np.any(self._tool_geoms < 0):
+            raise ValueError(f"{self.task_name}: tool contact geoms {self.tool.contact_geoms} not all in the model")
+        self._joint_qpos = np.array([self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]
+                                     for j in ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")])
+        self._joint_dof = np.array([self.model.jnt_dofadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]
+                                    for j in ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")])
+        self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "ft_site")
+        self._renderer = None
+        H, W = config.image_height, config.image_width
+        obs = {
+            "wrench": spaces.Box(-np.inf, np.inf, (config.wrench_history, 6), np.float32),
+            "proprio": spaces.Box(-np.inf, np.inf, (12,), np.float32),
+            "instruction": spaces.Text(max_length=256, min_length=1, charset=INSTRUCTION_CHARSET),
+        }
+        if config.render:
+            obs["images"] = spaces.Dict({c: spaces.Box(0, 255, (H, W, 3), np.uint8) for c in config.cameras})
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Box(self.workspace_lo.astype(np.float32), self.workspace_hi.astype(np.float32),
+                                       dtype=np.float32)
+        self.variation: dict[str, float] = {}
+        self.perturbation: dict[str, float] = {}
+        self.t_s = 0.0
+
+    def _build_xml(self) -> str:
+        body, actuators, sensors = robot_xml(self.tool, self.config.gains, self.workspace_lo, self.workspace_hi)
+        c = self.scene_center
+        front_pos = c + np.array([0.0, -0.75, 0.45])
+        top_pos = c + np.array([0.0, -0.05, 0.85])
+        H, W = self.config.image_height, self.config.image_width
+        return f"""
+<mujoco model="fawam_{self.task_name}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{1.0 / PHYSICS_HZ:.10f}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <visual>
+    <quality offsamples="0" numslices="12" numstacks="8" shadowsize="0"/>
+    <global offwidth="{max(W, 256)}" offheight="{max(H, 192)}"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/>
+  </visual>
+  <worldbody>
+    <light pos="{c[0]} {c[1] - 0.3} 1.5" dir="0 0.2 -1" castshadow="false" diffuse="0.5 0.5 0.5"/>
+    <geom name="floor" type="plane" size="1 1 0.01" pos="0 0 -0.3" rgba="0.3 0.3 0.32 1" contype="0" conaffinity="0"/>
+    <camera name="front" pos="{front_pos[0]:.4f} {front_pos[1]:.4f} {front_pos[2]:.4f}" xyaxes="{lookat_xyaxes(front_pos, c)}" fovy="50"/>
+    <camera name="top" pos="{top_pos[0]:.4f} {top_pos[1]:.4f} {top_pos[2]:.4f}" xyaxes="{lookat_xyaxes(top_pos, c, up=(0, 1, 0))}" fovy="45"/>
+{self.scene_xml()}
+{body}
+  </worldbody>
+  <contact>
+{self.contact_xml()}
+  </contact>
+  <actuator>
+{actuators}
+  </actuator>
+  <sensor>
+{sensors}
+  </sensor>
+</mujoco>"""
+
+    # ---- helpers for tasks and experts -----------------------------------------------------
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / CONTROL_HZ
+
+    def tool_pose(self) -> np.ndarray:
+        """[x, y, z, rx, ry, rz] of the wrist (world frame, XYZ hinge angles)."""
+        return self.data.qpos[self._joint_qpos].copy()
+
+    def tool_velocity(self) -> np.ndarray:
+        return self.data.qvel[self._joint_dof].copy()
+
+    def tool_rotation(self) -> np.ndarray:
+        return euler_xyz_to_mat(self.tool_pose()[3:])
+
+    def tool_point_world(self, p_tool: np.ndarray) -> np.ndarray:
+        """A point given in the wrist frame, in world coordinates."""
+        pose = self.tool_pose()
+        return pose[:3] + euler_xyz_to_mat(pose[3:]) @ np.asarray(p_tool)
+
+    def contact_force(self, other_geoms: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """Total normal force (N) on the tool's contact geoms, and its world-frame direction
+        (pointing from the surface into the tool). Privileged: the truth, not the sensor."""
+        d, m = self.data, self.model
+        total, vec = 0.0, np.zeros(3)
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            g1, g2 = con.geom1, con.geom2
+            in1, in2 = g1 in self._tool_geoms, g2 in self._tool_geoms
+            if in1 == in2:
+                continue
+            other = g2 if in1 else g1
+            if other_geoms is not None and other not in other_geoms:
+                continue
+            mujoco.mj_contactForce(m, d, i, f6)
+            normal = con.frame[:3]  # points from geom1 to geom2
+            sign = -1.0 if in1 else 1.0  # force on the tool points away from the other geom
+            total += f6[0]
+            vec += sign * f6[0] * normal
+        n = np.linalg.norm(vec)
+        return total, (vec / n if n > 1e-9 else np.array([0.0, 0.0, 1.0]))
+
+    def geom_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        if i < 0:
+            raise KeyError(f"{self.task_name}: no geom named {name!r}")
+        return i
+
+    def body_id(self, name: str) -> int:
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise KeyError(f"{self.task_name}: no body named {name!r}")
+        return i
+
+    # ---- gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        variation = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.variation_ranges.items()}
+        perturbation = self.sample_perturbation(rng)
+        perturbation["t_s"] = float(rng.uniform(*self.perturbation_time_range_s))
+        sensor_seed = int(rng.integers(2**31))
+        for k, v in (options.get("variation") or {}).items():
+            if k not in self.variation_ranges:
+                raise ValueError(f"{self.task_name}: unknown variation {k!r}; valid: {sorted(self.variation_ranges)}")
+            variation[k] = float(v)
+        self.variation, self.perturbation = variation, perturbation
+        self._perturb_frac = 0.0
+
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._joint_qpos] = self.home_pose
+        d.ctrl[:] = self.home_pose
+        self.reset_task(variation)
+        mujoco.mj_forward(m, d)
+
+        self.sensor = WrenchSensor(self.config.noise, WRENCH_HZ, np.random.default_rng(sensor_seed))
+        self.tare = Tare()
+        self.filter = WrenchFilter(cutoff_hz=self.config.filter_cutoff_hz, fs_hz=WRENCH_HZ)
+        # Settle in free air, then tare over 0.1 s, as one does before a contact task.
+        mujoco.mj_step(m, d, nstep=int(0.1 * PHYSICS_HZ))
+        raw = []
+        for _ in range(int(0.1 * WRENCH_HZ)):
+            mujoco.mj_step(m, d, nstep=STEPS_PER_WRENCH)
+            raw.append(self.sensor.read(self._physics_wrench()))
+        self.tare.fit(np.array(raw))
+        d.time = 0.0
+        self.t_s = 0.0
+        self._wrench_hist = np.zeros((self.config.wrench_history, 6))
+        self._contact_made = False
+        self._last_contact_t = 0.0
+        self._max_contact_n = 0.0
+        self._done_reason: str | None = None
+        self._success = False
+        self._last = self._empty_tick_record()
+        return self._observation(), self._info(action_clipped=False)
+
+    def _physics_wrench(self) -> np.ndarray:
+        """Environment-on-tool wrench in the sensor (wrist) frame, from MuJoCo's sensors."""
+        return -self.data.sensordata[:6].copy()
+
+    def _empty_tick_record(self) -> dict:
+        n = WRENCH_PER_CONTROL
+        return {"wrench_t_s": np.zeros(n), "wrench_raw": np.zeros((n, 6)), "wrench_filtered": np.zeros((n, 6)),
+                "contact_force_n": np.zeros(n)}
+
+    def check_action(self, action) -> np.ndarray:
+        """Raise a clear error for a malformed action; never touches the simulation."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (6,):
+            raise ValueError(f"action must have shape (6,) = target wrist pose [x, y, z, rx, ry, rz]; got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has non-finite entries at {np.flatnonzero(~np.isfinite(a)).tolist()}: {a}")
+        return a
+
+    def clip_action(self, a: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The documented clipping rule: each component is clipped to the task's workspace box
+        [workspace_lo, workspace_hi] (metres for x, y, z; radians for the hinge angles)."""
+        c = np.clip(a, self.workspace_lo, self.workspace_hi)
+        return c, bool(np.any(c != a))
+
+    def step(self, action):
+        a = self.check_action(action)
+        if self._done_reason is not None or self._success:
+            raise RuntimeError(f"{self.task_name}: step() after the episode ended; call reset()")
+        target, clipped = self.clip_action(a)
+        m, d = self.model, self.data
+        d.ctrl[:] = target
+        rec = self._empty_tick_record()
+        for k in range(WRENCH_PER_CONTROL):
+            mujoco.mj_step(m, d, nstep=STEPS_PER_WRENCH)
+            self.t_s = float(d.time)
+            self._update_perturbation()
+            raw = self.sensor.read(self._physics_wrench())
+            filt = self.filter(self.tare(raw))
+            contact_n, _ = self.contact_force()
+            self._wrench_hist = np.roll(self._wrench_hist, -1, axis=0)
+            self._wrench_hist[-1] = filt
+            rec["wrench_t_s"][k], rec["wrench_raw"][k], rec["wrench_filtered"][k] = self.t_s, raw, filt
+            rec["contact_force_n"][k] = contact_n
+            self.task_tick(contact_n)
+            self._check_common(contact_n)
+            if self._done_reason is None and not self._success:
+                self._success, reason = self.task_status()
+                self._done_reason = reason
+            if self._success or self._done_reason is not None:
+                break
+        self._last = rec
+        terminated = self._success or self._done_reason is not None
+        truncated = False
+        if not terminated and self.t_s >= self.config.time_limit_s - 1e-9:
+            truncated = True
+            self._done_reason = "timeout"
+        obs = self._observation()
+        return obs, float(self._success), terminated, truncated, self._info(action_clipped=clipped)
+
+    def _check_common(self, contact_n: float) -> None:
+        self._max_contact_n = max(self._max_contact_n, contact_n)
+        if contact_n > self.max_force_n:
+            self._done_reason = "over_force"
+            return
+        if contact_n > CONTACT_THRESHOLD_N:
+            self._contact_made = True
+            self._last_contact_t = self.t_s
+        elif self._contact_made and self.t_s - self._last_contact_t > self.config.lost_contact_s:
+            self._done_reason = "lost_contact"
+
+    def _update_perturbation(self) -> None:
+        if not self.config.perturbation:
+            return
+        t0 = self.perturbation["t_s"]
+        frac = float(np.clip((self.t_s - t0) / self.perturbation_duration_s, 0.0, 1.0))
+        if frac > self._perturb_frac:
+            self._perturb_frac = frac
+            self.apply_perturbation(frac)
+
+    def proprio(self) -> np.ndarray:
+        return np.concatenate([self.tool_pose(), self.tool_velocity()]).astype(np.float32)
+
+    def _observation(self) -> dict:
+        obs = {"wrench": self._wrench_hist.astype(np.float32), "proprio": self.proprio(),
+               "instruction": self.instruction}
+        if self.config.render:
+            obs["images"] = self.render_cameras()
+        return obs
+
+    def render_cameras(self) -> dict[str, np.ndarray]:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.config.image_height, self.config.image_width)
+        out = {}
+        for cam in self.config.cameras:
+            self._renderer.update_scene(self.data, camera=cam)
+            out[cam] = self._renderer.render()
+        return out
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return np.concatenate(list(self.render_cameras().values()), axis=1)
+        return None
+
+    def _info(self, action_clipped: bool) -> dict:
+        info = {
+            "t_s": self.t_s,
+            "success": bool(self._success),
+            "failure_reason": self._done_reason,
+            "progress": float(self.progress()),
+            "action_clipped": action_clipped,
+            "in_contact": bool(self._last["contact_force_n"][-1] > CONTACT_THRESHOLD_N),
+            "max_contact_force_n": float(self._max_contact_n),
+            "variation": dict(self.variation),
+            "perturbation": dict(self.perturbation) if self.config.perturbation else None,
+        }
+        info.update(self._last)
+        return info
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,102 @@
+"""Scripted experts: privileged geometry plus force feedback (SPEC section 3).
+
+Every task's expert plans its motion from a geometry estimate and regulates the contact force
+along the surface normal with an admittance loop on the filtered, tared wrist wrench. Three
+modes make the contact gap measurable (issue: "contact matters"):
+
+  privileged   true geometry, force feedback on           (the demonstrator)
+  noisy        geometry with the error a 128x96 image leaves (about 5 mm and 3 degrees),
+               force feedback off: the press depth is the open-loop F_des / K
+  noisy_force  the same noisy geometry, force feedback restored
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fawam.sim.robot import euler_xyz_to_mat
+
+EXPERT_MODES = ("privileged", "noisy", "noisy_force")
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    mode: str = "privileged"
+    pos_error_m: float = 0.005               # std of the geometry estimate's position error
+    angle_error_rad: float = np.deg2rad(3.0)  # std of its angle error
+    force_gain_m_per_ns: float = 0.0006      # admittance: offset rate per newton of error
+    max_offset_m: float = 0.03
+
+    def validate(self) -> None:
+        if self.mode not in EXPERT_MODES:
+            raise ValueError(f"unknown expert mode {self.mode!r}; valid: {EXPERT_MODES}")
+
+    @property
+    def noisy(self) -> bool:
+        return self.mode in ("noisy", "noisy_force")
+
+    @property
+    def force_feedback(self) -> bool:
+        return self.mode in ("privileged", "noisy_force")
+
+
+def measured_force_world(obs: dict) -> np.ndarray:
+    """Latest filtered wrist force rotated into the world frame (environment on tool)."""
+    pose = obs["proprio"][:6].astype(np.float64)
+    return euler_xyz_to_mat(pose[3:]) @ obs["wrench"][-1, :3].astype(np.float64)
+
+
+class PressRegulator:
+    """Depth of the target below the estimated surface, along its normal.
+
+    Open loop it is F_des / K (what an impedance controller needs for F_des on a surface
+    exactly where the estimate says). With feedback it integrates the force error, which
+    absorbs whatever the geometry estimate got wrong.
+    """
+
+    def __init__(self, cfg: ExpertConfig, force_des_n: float, stiffness_n_per_m: float, dt_s: float):
+        self.cfg, self.force_des_n, self.dt_s = cfg, force_des_n, dt_s
+        self.nominal_m = force_des_n / stiffness_n_per_m
+        self.offset_m = self.nominal_m
+
+    def update(self, force_normal_n: float, in_contact_phase: bool) -> float:
+        if self.cfg.force_feedback and in_contact_phase:
+            err = self.force_des_n - force_normal_n
+            self.offset_m += self.cfg.force_gain_m_per_ns * err * self.dt_s * 30.0
+            self.offset_m = float(np.clip(self.offset_m, -self.cfg.max_offset_m, self.cfg.max_offset_m))
+        return self.offset_m
+
+
+class Expert:
+    """Base class; a task's expert plans from `self.geo` (true or estimated geometry)."""
+
+    def __init__(self, env, config: ExpertConfig | None = None, seed: int | None = None):
+        self.env = env.unwrapped
+        self.cfg = config or ExpertConfig()
+        self.cfg.validate()
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, obs: dict, info: dict) -> None:
+        geo = self.env.geometry()
+        self.geo_true = geo
+        self.geo = self.estimate(geo) if self.cfg.noisy else geo
+        self.t_s = 0.0
+        self.on_reset(obs)
+
+    def estimate(self, geo: dict) -> dict:
+        """The geometry a camera-based estimate would give; the task says which entries."""
+        raise NotImplementedError
+
+    def on_reset(self, obs: dict) -> None:
+        pass
+
+    def act(self, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def pos_noise(self) -> float:
+        return float(self.rng.normal(0.0, self.cfg.pos_error_m))
+
+    def angle_noise(self) -> float:
+        return float(self.rng.normal(0.0, self.cfg.angle_error_rad))

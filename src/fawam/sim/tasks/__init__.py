@@ -1,0 +1,1 @@
+"""The four contact-rich tasks of the paper, one file each."""

@@ -1,0 +1,220 @@
+"""Erase Whiteboard: wipe the ink off an inclined board with a felt eraser.
+
+Variation: board inclination about the y axis and stand height. Ink cells are erased only
+while the eraser covers them, presses with a normal force inside the band and moves along the
+board. Over-pressing jams the eraser (sustained force above the jam level).
+Success: at least 95% of the ink cells erased. Perturbation: the board is tilted mid-episode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fawam.sim.env import ContactTaskEnv
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world
+from fawam.sim.robot import ToolSpec
+
+BOARD_CENTER = np.array([0.0, 0.0, 0.08])
+BOARD_HALF = (0.20, 0.15, 0.01)
+INK_X = (-0.08, 0.08)      # ink region in the board frame, metres
+INK_Y = (-0.04, 0.04)
+CELL_M = 0.02
+ERASER_HALF = (0.02, 0.03, 0.012)
+ERASER_DROP_M = 0.05       # eraser centre below the wrist
+TOOL_LEN_M = ERASER_DROP_M + ERASER_HALF[2]  # wrist to eraser face
+
+
+def rot_y(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def quat_y(theta: float) -> np.ndarray:
+    return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
+
+
+class EraseWhiteboardEnv(ContactTaskEnv):
+    task_name = "erase_whiteboard"
+    instruction = "erase the ink from the whiteboard"
+    variation_ranges = {"inclination_rad": (np.deg2rad(-15.0), np.deg2rad(15.0)),
+                        "height_m": (-0.015, 0.015)}
+    perturbation_time_range_s = (3.0, 8.0)
+    force_band_n = (5.0, 16.0)
+    jam_force_n = 25.0
+    jam_time_s = 0.25
+    min_speed_m_s = 0.01
+    erase_time_s = 0.12        # time under the eraser, in band and moving, to clear a cell
+    success_fraction = 0.95
+    max_force_n = 60.0
+    workspace_lo = np.array([-0.28, -0.2, 0.05, -0.5, -0.5, -0.5])
+    workspace_hi = np.array([0.28, 0.2, 0.4, 0.5, 0.5, 0.5])
+    home_pose = np.array([-0.12, 0.0, 0.26, 0.0, 0.0, 0.0])
+    scene_center = BOARD_CENTER
+    tool = ToolSpec(
+        geoms_xml=f"""
+        <geom name="handle" type="box" size="0.012 0.02 0.02" pos="0 0 -0.02" rgba="0.15 0.15 0.6 1" contype="0" conaffinity="0" mass="0.05"/>
+        <geom name="eraser" type="box" size="{ERASER_HALF[0]} {ERASER_HALF[1]} {ERASER_HALF[2]}" pos="0 0 -{ERASER_DROP_M}" rgba="0.9 0.9 0.85 1" mass="0.1" contype="0" conaffinity="0"/>""",
+        contact_geoms=("eraser",),
+    )
+
+    def __init__(self, *args, **kwargs):
+        xs = np.arange(INK_X[0] + CELL_M / 2, INK_X[1], CELL_M)
+        ys = np.arange(INK_Y[0] + CELL_M / 2, INK_Y[1], CELL_M)
+        self.cells_xy = np.array([(x, y) for x in xs for y in ys])  # [N, 2] board frame
+        super().__init__(*args, **kwargs)
+        self._cell_geoms = np.array([self.geom_id(f"ink{i}") for i in range(len(self.cells_xy))])
+        self._board_body = self.body_id("board")
+        self._mocap = self.model.body_mocapid[self._board_body]
+        self._board_geom = np.array([self.geom_id("board")])
+
+    def scene_xml(self) -> str:
+        ink = "\n".join(
+            f'      <geom name="ink{i}" type="box" size="{CELL_M / 2 * 0.95:.4f} {CELL_M / 2 * 0.95:.4f} 0.0005" '
+            f'pos="{x:.4f} {y:.4f} 0.0005" rgba="0.1 0.2 0.8 1" contype="0" conaffinity="0"/>'
+            for i, (x, y) in enumerate(self.cells_xy))
+        bx, by, bz = BOARD_HALF
+        c = BOARD_CENTER
+        return f"""
+    <geom name="stand" type="box" size="0.12 0.1 {(c[2] - 0.02) / 2 + 0.15:.4f}" pos="{c[0]} {c[1]} {(c[2] - 0.02) / 2 - 0.15:.4f}" rgba="0.35 0.3 0.25 1" contype="0" conaffinity="0"/>
+    <body name="board" mocap="true" pos="{c[0]} {c[1]} {c[2]}">
+      <geom name="board" type="box" size="{bx} {by} {bz}" pos="0 0 -{bz}" rgba="0.96 0.96 0.96 1" contype="0" conaffinity="0"/>
+      <geom name="frame" type="box" size="{bx + 0.01} {by + 0.01} {bz * 0.9}" pos="0 0 -{bz * 1.2}" rgba="0.5 0.5 0.55 1" contype="0" conaffinity="0"/>
+{ink}
+    </body>"""
+
+    def contact_xml(self) -> str:
+        return ('    <pair geom1="eraser" geom2="board" condim="3" friction="0.35 0.35 0.005 0.0001 0.0001" '
+                'solref="0.01 1" solreffriction="0.2 1"/>')
+
+    # ---- variation and perturbation ---------------------------------------------------------
+    def sample_perturbation(self, rng):
+        sign = rng.choice([-1.0, 1.0])
+        return {"delta_inclination_rad": float(sign * rng.uniform(np.deg2rad(4.0), np.deg2rad(8.0)))}
+
+    def _set_board(self, theta: float, height: float) -> None:
+        self.board_theta, self.board_height = theta, height
+        self.data.mocap_pos[self._mocap] = BOARD_CENTER + np.array([0.0, 0.0, height])
+        self.data.mocap_quat[self._mocap] = quat_y(theta)
+
+    def reset_task(self, variation):
+        self._set_board(variation["inclination_rad"], variation["height_m"])
+        self.ink = np.ones(len(self.cells_xy))
+        self.model.geom_rgba[self._cell_geoms, 3] = 1.0
+        self._jam_s = 0.0
+
+    def apply_perturbation(self, frac):
+        theta = self.variation["inclination_rad"] + frac * self.perturbation["delta_inclination_rad"]
+        self._set_board(theta, self.variation["height_m"])
+
+    # ---- task physics ----------------------------------------------------------------------
+    def board_frame(self) -> tuple[np.ndarray, np.ndarray]:
+        return BOARD_CENTER + np.array([0.0, 0.0, self.board_height]), rot_y(self.board_theta)
+
+    def task_tick(self, contact_n):
+        dt = 1.0 / 120.0
+        board_n, _ = self.contact_force(self._board_geom)
+        self._jam_s = self._jam_s + dt if board_n > self.jam_force_n else 0.0
+        lo, hi = self.force_band_n
+        if not lo <= board_n <= hi:
+            return
+        origin, R = self.board_frame()
+        vel_board = R.T @ self.tool_velocity()[:3]
+        if np.linalg.norm(vel_board[:2]) < self.min_speed_m_s:
+            return
+        center_board = R.T @ (self.tool_point_world([0.0, 0.0, -TOOL_LEN_M]) - origin)
+        yaw = self.tool_pose()[5]
+        rel = self.cells_xy - center_board[:2]
+        c, s = np.cos(-yaw), np.sin(-yaw)
+        local = rel @ np.array([[c, s], [-s, c]])  # cell centres in the eraser frame
+        under = (np.abs(local[:, 0]) <= ERASER_HALF[0]) & (np.abs(local[:, 1]) <= ERASER_HALF[1])
+        if under.any():
+            self.ink[under] = np.maximum(0.0, self.ink[under] - dt / self.erase_time_s)
+            self.model.geom_rgba[self._cell_geoms[under], 3] = np.maximum(self.ink[under], 0.0)
+
+    def progress(self):
+        return float(np.mean(self.ink <= 0.0))
+
+    def task_status(self):
+        if self._jam_s >= self.jam_time_s:
+            return False, "jammed"
+        return self.progress() >= self.success_fraction, None
+
+    def geometry(self):
+        return {"center": BOARD_CENTER.copy(), "inclination_rad": float(self.board_theta),
+                "height_m": float(self.board_height)}
+
+
+class EraseWhiteboardExpert(Expert):
+    """Strokes lanes across the ink region on the (estimated) board plane, pressing 10 N."""
+
+    force_des_n = 10.0
+    speed_m_s = 0.06
+    clearance_m = 0.03
+    lanes_y = (-0.02, 0.02)
+    stroke_x = (-0.1, 0.1)
+
+    def estimate(self, geo):
+        est = dict(geo)
+        est["inclination_rad"] = geo["inclination_rad"] + self.angle_noise()
+        est["height_m"] = geo["height_m"] + self.pos_noise()
+        return est
+
+    def on_reset(self, obs):
+        env = self.env
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.config.gains.kp_trans_n_per_m, env.dt_s)
+        x0, x1 = self.stroke_x
+        # Board-frame waypoints: above the first lane, down, then boustrophedon strokes.
+        path = []
+        for i, y in enumerate(self.lanes_y * 4):
+            xa, xb = (x0, x1) if i % 2 == 0 else (x1, x0)
+            path += [(xa, y), (xb, y)]
+        self.path = np.array(path)
+        self.seg, self.s = 0, 0.0
+        self.phase = "approach"
+        self.depth_m = -self.clearance_m  # negative: above the surface
+
+    def _surface(self):
+        g = self.geo
+        return g["center"] + np.array([0.0, 0.0, g["height_m"]]), rot_y(g["inclination_rad"])
+
+    def act(self, obs):
+        env = self.env
+        dt = env.dt_s
+        origin, R = self._surface()
+        normal = R[:, 2]
+        f_n = float(measured_force_world(obs) @ normal)
+        p = self.path[min(self.seg, len(self.path) - 1)]
+        if self.phase == "approach":
+            self.depth_m = -self.clearance_m
+            target_xy = self.path[0]
+            cur = R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
+            if np.linalg.norm(cur[:2] - target_xy) < 0.005 and abs(cur[2] - self.clearance_m) < 0.01:
+                self.phase = "descend"
+            p = target_xy
+        elif self.phase == "descend":
+            # Guarded move with feedback: go down until touching; without: to the nominal depth.
+            goal = self.cfg.max_offset_m if self.cfg.force_feedback else self.press.nominal_m
+            self.depth_m = min(self.depth_m + 0.03 * dt, goal)
+            touching = f_n > 2.0 if self.cfg.force_feedback else self.depth_m >= goal
+            if touching:
+                self.press.offset_m = self.depth_m if self.cfg.force_feedback else goal
+                self.phase = "stroke"
+            p = self.path[0]
+        else:
+            self.depth_m = self.press.update(f_n, True)
+            self.s += self.speed_m_s * dt
+            a, b = self.path[self.seg], self.path[self.seg + 1]
+            if self.s >= np.linalg.norm(b - a) and self.seg + 2 < len(self.path):
+                self.s -= np.linalg.norm(b - a)
+                self.seg += 1
+                a, b = self.path[self.seg], self.path[self.seg + 1]
+            L = max(np.linalg.norm(b - a), 1e-9)
+            p = a + (b - a) * min(self.s / L, 1.0)
+        if self.phase == "approach":
+            move = np.clip(p - (R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin))[:2], -0.004, 0.004)
+            cur = R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
+            p = cur[:2] + move
+        contact_point = origin + R @ np.array([p[0], p[1], 0.0])
+        wrist = contact_point + normal * (TOOL_LEN_M - self.depth_m)
+        theta = self.geo["inclination_rad"]
+        return np.array([wrist[0], wrist[1], wrist[2], 0.0, theta, 0.0])
