@@ -1,0 +1,22 @@
+"""FAWAM's networks, pure PyTorch: they know nothing of simulation or data (STYLE, floors).
+
+autoencoder  stage 0 image backbone (ImageBackbone interface, ConvAutoencoder)
+video_dit    stage 1 latent video world model
+force        force encoder Enc_f (wrench window -> c_t)
+action_dit   stage 2 force-envisioned action decoder
+flow         flow matching: interpolation, velocity target, loss, Euler sampler
+layers       AdaLN-Zero DiT block and embeddings shared by the two DiTs
+presets      tiny / small / paper sizes
+"""
+
+from .action_dit import ActionDiT, ActionDiTConfig
+from .autoencoder import AutoencoderConfig, ConvAutoencoder, ImageBackbone
+from .force import ForceEncoder, ForceEncoderConfig
+from .presets import MODEL_PRESETS, ModelPreset, get_preset
+from .video_dit import VideoDiT, VideoDiTConfig
+
+__all__ = [
+    "ActionDiT", "ActionDiTConfig", "AutoencoderConfig", "ConvAutoencoder", "ImageBackbone",
+    "ForceEncoder", "ForceEncoderConfig", "MODEL_PRESETS", "ModelPreset", "get_preset",
+    "VideoDiT", "VideoDiTConfig",
+]

@@ -1,0 +1,85 @@
+"""Model sizes, one registry (DiT's name -> size table; SPEC 5 presets).
+
+tiny:  tests and smoke runs, milliseconds per step on one CPU thread.
+small: the CPU reproduction; one chunk (video features once + 10 action flow steps) must take
+       <= 100 ms at batch 1 on 1-2 threads (measured by benchmarks/bench_models.py).
+paper: GPU scale (GE-like widths; paper resolution 192 x 256, Appendix).
+"""
+
+import dataclasses
+from dataclasses import dataclass
+
+from .action_dit import ActionDiTConfig
+from .autoencoder import AutoencoderConfig
+from .force import ForceEncoderConfig
+from .video_dit import VideoDiTConfig
+
+
+@dataclass
+class ModelPreset:
+    image_hw: tuple
+    autoencoder: AutoencoderConfig
+    video: VideoDiTConfig
+    action: ActionDiTConfig
+
+    def __post_init__(self):
+        # The three stages must fit together; fail at construction, not deep inside a forward.
+        ds = 2 ** len(self.autoencoder.channels)
+        latent_hw = (self.image_hw[0] // ds, self.image_hw[1] // ds)
+        assert tuple(self.video.latent_hw) == latent_hw, (self.video.latent_hw, latent_hw)
+        assert self.video.latent_channels == self.autoencoder.latent_channels
+        assert self.action.depth == self.video.depth, "one action block per video block (GE-Act)"
+        assert self.action.video_dim == self.video.hidden_dim
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        action = dict(d["action"])
+        action["force"] = ForceEncoderConfig(**action["force"])
+        video = dict(d["video"], latent_hw=tuple(d["video"]["latent_hw"]))
+        ae = dict(d["autoencoder"], channels=tuple(d["autoencoder"]["channels"]))
+        return cls(image_hw=tuple(d["image_hw"]), autoencoder=AutoencoderConfig(**ae),
+                   video=VideoDiTConfig(**video), action=ActionDiTConfig(**action))
+
+
+def _tiny():
+    return ModelPreset(
+        image_hw=(96, 128),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(8, 16, 16)),
+        video=VideoDiTConfig(memory_frames=1, future_frames=1, latent_hw=(12, 16), patch_size=4,
+                             hidden_dim=64, depth=3, num_heads=2, vocab_size=256),
+        action=ActionDiTConfig(chunk_len=8, hidden_dim=64, depth=3, num_heads=2, video_dim=64,
+                               force=ForceEncoderConfig(hidden_dim=64, out_dim=64)),
+    )
+
+
+def _small():
+    return ModelPreset(
+        image_hw=(96, 128),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(32, 64, 128)),
+        video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=2,
+                             hidden_dim=192, depth=6, num_heads=3),
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=128, depth=6, num_heads=2, video_dim=192,
+                               force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
+    )
+
+
+def _paper():
+    return ModelPreset(
+        image_hw=(192, 256),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(64, 128, 256)),
+        video=VideoDiTConfig(memory_frames=4, future_frames=4, latent_hw=(24, 32), patch_size=2,
+                             hidden_dim=1024, depth=28, num_heads=16, vocab_size=32768),
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=512, depth=28, num_heads=8, video_dim=1024,
+                               force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
+    )
+
+
+MODEL_PRESETS = {"tiny": _tiny, "small": _small, "paper": _paper}
+
+
+def get_preset(name) -> ModelPreset:
+    """A fresh copy of a named preset (edit it freely, e.g. dataclasses.replace for ablations)."""
+    return MODEL_PRESETS[name]()
