@@ -15,15 +15,10 @@ import torch.nn.functional as F
 
 
 def modulate(x, shift, scale):
-    """x * (1 + scale) + shift; shift/scale are [B, D] (one per sample) or [B, N, D] (per token)."""
+    """x * (1 + scale) + shift; shift/scale are [B, D] (one per sample) or broadcastable to x."""
     if shift.dim() == 2:
         shift, scale = shift.unsqueeze(1), scale.unsqueeze(1)
     return x * (1 + scale) + shift
-
-
-def _per_token(p):
-    # Gates come as [B, D] or [B, N, D]; broadcast the former over tokens.
-    return p.unsqueeze(1) if p.dim() == 2 else p
 
 
 #################################################################################
@@ -152,13 +147,20 @@ class DiTBlock(nn.Module):
     def modulation(self, c):                                            # [B, (N,) Dc] -> [B, (N,) 6D]
         return self.adaLN_modulation(c)
 
-    def forward(self, x, u, context_kv=None):                           # x [B, N, D], u [B, (N,) 6D]
+    def forward(self, x, u, context_kv=None, attn_shape=None):
+        """x [B, N, D] with u [B, 6D] (one modulation per sample) or [B, N, 6D]; or any token
+        layout x [B, ..., D] with u broadcastable to it (the video DiT: x [B, V, F, P, D], u per
+        frame [B, 1, F, 1, 6D]), and attn_shape saying how tokens group into attention sequences."""
+        if u.dim() == 2:
+            u = u.unsqueeze(1)                                          # broadcast over tokens
         shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = u.chunk(6, dim=-1)
-        x = x + _per_token(gate_msa) * self.attn(modulate(self.norm1(x), shift_msa, scale_msa))
+        h = modulate(self.norm1(x), shift_msa, scale_msa)
+        h = self.attn(h.reshape(attn_shape) if attn_shape else h).view(x.shape)
+        x = x + gate_msa * h
         if self.cross_attn is not None:
             assert context_kv is not None, "this block cross-attends: pass context_kv"
             x = x + self.cross_attn(self.norm_cross(x), context_kv)
-        x = x + _per_token(gate_mlp) * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
+        x = x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
         return x
 
 

@@ -113,10 +113,9 @@ class VideoDiT(nn.Module):
         frame_alpha = torch.cat([alpha.new_ones(B, K), alpha[:, None].expand(B, H)], dim=1)  # [B, F]
         return self.t_embedder(frame_alpha) + c_task[:, None]           # [B, F, D]
 
-    def forward(self, x_noisy, alpha, memory, task_id, instr_tokens=None, return_hidden=False):
-        """x_noisy [B, V, H, C, h, w] future latents at flow time alpha [B]; memory
-        [B, V, K, C, h, w] clean latents; task_id [B]; instr_tokens [B, L] int64 or None.
-        -> velocity [B, V, H, C, h, w] (and the per-block hidden states [B, N, D] if asked)."""
+    def run_blocks(self, x_noisy, alpha, memory, task_id, instr_tokens=None):
+        """-> tokens after the last block [B, V, F, P, D], conditioning [B, F, D], and the list of
+        per-block hidden states, each [B, N = V*F*P, D] in (view, frame, patch) order."""
         c = self.config
         B, V, H = x_noisy.shape[:3]
         K, P, D = memory.shape[2], self.num_patches, c.hidden_dim
@@ -126,24 +125,29 @@ class VideoDiT(nn.Module):
         frames = torch.cat([memory, x_noisy], dim=2)                    # [B, V, F, C, h, w]
         x = self.patch_embed(self.patchify(frames))                     # [B, V, F, P, D]
         x = x + self.pos_embed + self.frame_embed[:, None] + self.view_embed[:, None, None]
-        x = x.reshape(B, V * F * P, D)                                  # (view, frame, patch) order
 
         cond = self.frame_conditioning(alpha, task_id, instr_tokens)    # [B, F, D]
         hidden = []
         for i, block in enumerate(self.blocks):
-            u = block.modulation(cond)                                  # [B, F, 6D], per frame
-            u = u[:, None, :, None].expand(B, V, F, P, 6 * D)          # ... broadcast to tokens
-            if self.is_cross_view(i):                                   # all views jointly
-                x = block(x, u.reshape(B, V * F * P, 6 * D))
-            else:                                                       # each view on its own
-                x = block(x.view(B * V, F * P, D), u.reshape(B * V, F * P, 6 * D))
-                x = x.view(B, V * F * P, D)
-            hidden.append(x)
+            u = block.modulation(cond)[:, None, :, None]                # [B, 1, F, 1, 6D], per frame
+            if self.is_cross_view(i):
+                x = block(x, u, attn_shape=(B, V * F * P, D))           # all views jointly
+            else:
+                x = block(x, u, attn_shape=(B * V, F * P, D))           # each view on its own
+            hidden.append(x.view(B, V * F * P, D))
+        return x, cond, hidden
 
+    def forward(self, x_noisy, alpha, memory, task_id, instr_tokens=None, return_hidden=False):
+        """x_noisy [B, V, H, C, h, w] future latents at flow time alpha [B]; memory
+        [B, V, K, C, h, w] clean latents; task_id [B]; instr_tokens [B, L] int64 or None.
+        -> velocity [B, V, H, C, h, w] (and the per-block hidden states [B, N, D] if asked)."""
+        x, cond, hidden = self.run_blocks(x_noisy, alpha, memory, task_id, instr_tokens)
+        K = self.config.memory_frames
         # Only future tokens are projected: memory frames have no target (SPEC 5). All future
-        # frames share one alpha, so the future frames' conditioning is cond[:, K].
-        x_future = x.view(B, V, F, P, D)[:, :, K:].reshape(B, V * H * P, D)
-        out = self.final_layer(x_future, cond[:, K])                    # [B, V*H*P, C*p*p]
+        # frames share one alpha, so their conditioning is cond[:, K].
+        x_future = x[:, :, K:]                                          # [B, V, H, P, D]
+        B, V, H, P, D = x_future.shape
+        out = self.final_layer(x_future.reshape(B, V * H * P, D), cond[:, K])  # [B, V*H*P, C*p*p]
         v = self.unpatchify(out.view(B, V, H, P, -1))                   # [B, V, H, C, h, w]
         return (v, hidden) if return_hidden else v
 
@@ -172,8 +176,7 @@ class VideoDiT(nn.Module):
             future_noisy = torch.randn(shape, generator=generator, device=memory.device, dtype=memory.dtype)
         if alpha is None:
             alpha = memory.new_zeros(B)
-        _, hidden = self(future_noisy, alpha, memory, task_id, instr_tokens, return_hidden=True)
-        return hidden
+        return self.run_blocks(future_noisy, alpha, memory, task_id, instr_tokens)[2]  # no final layer
 
     @torch.no_grad()
     def sample(self, memory, task_id, instr_tokens=None, steps=10, generator=None):

@@ -173,6 +173,7 @@ class ContactTaskEnv(gym.Env):
                                     for j in ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")])
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "ft_site")
         self._renderer = None
+        self._tick_contacts = None
         H, W = config.image_height, config.image_width
         obs = {
             "wrench": spaces.Box(-np.inf, np.inf, (config.wrench_history, 6), np.float32),
@@ -205,7 +206,7 @@ class ContactTaskEnv(gym.Env):
   </visual>
   <worldbody>
     <light pos="{c[0]} {c[1] - 0.3} 1.5" dir="0 0.2 -1" castshadow="false" diffuse="0.5 0.5 0.5"/>
-    <geom name="floor" type="plane" size="1 1 0.01" pos="0 0 -0.3" rgba="0.3 0.3 0.32 1" contype="0" conaffinity="0"/>
+    <geom name="floor" type="plane" size="1 1 0.5" pos="0 0 -0.3" rgba="0.3 0.3 0.32 1" contype="0" conaffinity="0"/>
     <camera name="front" pos="{front_pos[0]:.4f} {front_pos[1]:.4f} {front_pos[2]:.4f}" xyaxes="{lookat_xyaxes(front_pos, c)}" fovy="50"/>
     <camera name="top" pos="{top_pos[0]:.4f} {top_pos[1]:.4f} {top_pos[2]:.4f}" xyaxes="{lookat_xyaxes(top_pos, c, up=(0, 1, 0))}" fovy="45"/>
 {self.scene_xml()}
@@ -242,26 +243,32 @@ class ContactTaskEnv(gym.Env):
         pose = self.tool_pose()
         return pose[:3] + euler_xyz_to_mat(pose[3:]) @ np.asarray(p_tool)
 
+    def _gather_contacts(self) -> list[tuple[int, float, np.ndarray]]:
+        """(other geom, normal force N, unit normal on the tool) for each tool contact now."""
+        d, m = self.data, self.model
+        out, f6 = [], np.zeros(6)
+        if d.ncon == 0:
+            return out
+        geoms = d.contact.geom  # [ncon, 2]
+        for i in np.flatnonzero(np.isin(geoms[:, 0], self._tool_geoms) ^ np.isin(geoms[:, 1], self._tool_geoms)):
+            g1, g2 = geoms[i]
+            in1 = g1 in self._tool_geoms
+            mujoco.mj_contactForce(m, d, int(i), f6)
+            normal = d.contact.frame[i, :3]  # points from geom1 to geom2
+            out.append((int(g2 if in1 else g1), float(f6[0]), (-1.0 if in1 else 1.0) * normal))
+        return out
+
     def contact_force(self, other_geoms: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         """Total normal force (N) on the tool's contact geoms, and its world-frame direction
-        (pointing from the surface into the tool). Privileged: the truth, not the sensor."""
-        d, m = self.data, self.model
+        (pointing from the surface into the tool). Privileged: the truth, not the sensor.
+        Within a wrench tick the contact list is gathered once and shared."""
+        contacts = self._tick_contacts if self._tick_contacts is not None else self._gather_contacts()
         total, vec = 0.0, np.zeros(3)
-        f6 = np.zeros(6)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            g1, g2 = con.geom1, con.geom2
-            in1, in2 = g1 in self._tool_geoms, g2 in self._tool_geoms
-            if in1 == in2:
-                continue
-            other = g2 if in1 else g1
+        for other, fn, normal in contacts:
             if other_geoms is not None and other not in other_geoms:
                 continue
-            mujoco.mj_contactForce(m, d, i, f6)
-            normal = con.frame[:3]  # points from geom1 to geom2
-            sign = -1.0 if in1 else 1.0  # force on the tool points away from the other geom
-            total += f6[0]
-            vec += sign * f6[0] * normal
+            total += fn
+            vec += fn * normal
         n = np.linalg.norm(vec)
         return total, (vec / n if n > 1e-9 else np.array([0.0, 0.0, 1.0]))
 
@@ -359,6 +366,7 @@ class ContactTaskEnv(gym.Env):
             self._update_perturbation()
             raw = self.sensor.read(self._physics_wrench())
             filt = self.filter(self.tare(raw))
+            self._tick_contacts = self._gather_contacts()
             contact_n, _ = self.contact_force()
             self._wrench_hist = np.roll(self._wrench_hist, -1, axis=0)
             self._wrench_hist[-1] = filt
@@ -369,6 +377,7 @@ class ContactTaskEnv(gym.Env):
             if self._done_reason is None and not self._success:
                 self._success, reason = self.task_status()
                 self._done_reason = reason
+            self._tick_contacts = None
             if self._success or self._done_reason is not None:
                 break
         self._last = rec

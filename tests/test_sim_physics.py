@@ -1,0 +1,106 @@
+"""Physics behaviour of the suite: the wrist sensor reads what the contact does."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from fawam.sim import make_env
+from fawam.sim.tasks.erase_whiteboard import BOARD_CENTER, TOOL_LEN_M, EraseWhiteboardEnv
+
+FLAT = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}
+
+
+def press(env, depth_m, seconds=2.0, slide_m_s=0.0):
+    """Bring the eraser flat onto the board with the target `depth_m` below its surface."""
+    target = np.array([0.0, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - depth_m, 0.0, 0.0, 0.0])
+    start = env.tool_pose()
+    infos = []
+    for k in range(int(seconds * 30)):
+        a = start + (target - start) * min(1.0, k / 30)
+        if k > 45:
+            a[0] += slide_m_s * (k - 45) / 30
+        _, _, term, trunc, info = env.step(a)
+        assert not (term or trunc), info["failure_reason"]
+        infos.append(info)
+    return infos
+
+
+def test_pressing_10n_reads_10n_after_taring():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=3, options=FLAT)
+    infos = press(env, depth_m=10.0 / env.config.gains.kp_trans_n_per_m, seconds=3.0)
+    fz = np.concatenate([i["wrench_filtered"][:, 2] for i in infos[-30:]])
+    true = np.concatenate([i["contact_force_n"] for i in infos[-30:]])
+    assert abs(true.mean() - 10.0) < 1.0  # the impedance controller delivers the commanded 10 N
+    assert abs(fz.mean() - true.mean()) < 0.5
+
+
+def test_sliding_at_5cm_s_force_is_steady():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=4, options=FLAT)
+    infos = press(env, depth_m=0.005, seconds=3.5, slide_m_s=0.05)
+    fz = np.concatenate([i["wrench_filtered"][:, 2] for i in infos[-40:]])
+    assert np.std(fz) <= 1.0
+    assert infos[-1]["wrench_filtered"][-1, 0] < -1.0  # friction opposes the +x motion
+
+
+def test_taring_removes_the_tool_weight():
+    env = EraseWhiteboardEnv(render=False, noise={"force_noise_n": 0.0, "torque_noise_nm": 0.0, "bias_init_n": 0.0,
+                                                  "bias_init_nm": 0.0, "drift_n_per_sqrt_s": 0.0,
+                                                  "drift_nm_per_sqrt_s": 0.0})
+    env.reset(seed=0)
+    tool_mass = sum(env.model.body_subtreemass[env.body_id("tool")] for _ in [0])
+    # the raw reading carries the tool's weight (environment on tool: gravity pulls down) ...
+    assert env.tare.offset[2] == pytest.approx(-tool_mass * 9.81, rel=0.02)
+    _, _, _, _, info = env.step(env.tool_pose())
+    # ... and the tared, filtered reading in free air is zero
+    assert np.abs(info["wrench_filtered"]).max() < 0.02
+
+
+def test_wrench_is_sampled_at_120hz_four_per_step():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=0)
+    ts = []
+    for _ in range(30):
+        ts += list(env.step(env.tool_pose())[4]["wrench_t_s"])
+    np.testing.assert_allclose(np.diff(ts), 1 / 120, atol=1e-9)
+    assert ts[-1] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("bad", [np.full(6, np.nan), np.array([0, 0, np.inf, 0, 0, 0]), np.zeros(5), np.zeros((2, 6))])
+def test_bad_action_raises_and_leaves_state_untouched(bad):
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=0)
+    qpos, t = env.data.qpos.copy(), env.data.time
+    with pytest.raises(ValueError, match="action"):
+        env.step(bad)
+    np.testing.assert_array_equal(env.data.qpos, qpos)
+    assert env.data.time == t
+
+
+def test_out_of_workspace_target_is_clipped_componentwise():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=0)
+    far = np.array([5.0, -5.0, 0.2, 0.0, 3.0, 0.0])
+    clipped, was = env.clip_action(far)
+    assert was
+    np.testing.assert_allclose(clipped, np.clip(far, env.workspace_lo, env.workspace_hi))
+    info = env.step(far)[4]
+    assert info["action_clipped"]
+
+
+def test_unknown_task_names_the_valid_ones():
+    with pytest.raises(ValueError, match="erase_whiteboard"):
+        make_env("erase_the_moon")
+
+
+def test_invalid_config_is_refused():
+    with pytest.raises(ValueError, match="image size"):
+        EraseWhiteboardEnv(image_width=4000)
+    with pytest.raises(ValueError, match="unknown SimConfig keys"):
+        EraseWhiteboardEnv(camera_fps=99)
+
+
+def test_registered_id_builds_the_task():
+    env = gym.make("fawam/EraseWhiteboard-v0", render=False)
+    assert env.unwrapped.task_name == "erase_whiteboard"
