@@ -49,8 +49,8 @@ class PeelCucumberEnv(ContactTaskEnv):
     instruction = "peel the skin strip off the top of the cucumber"
     variation_ranges = {"height_m": (-0.025, 0.025)}
     perturbation_time_range_s = (3.0, 6.0)
-    force_band_n = (4.0, 12.0)
-    jam_force_n = 16.0
+    force_band_n = (4.5, 11.5)
+    jam_force_n = 15.0
     jam_time_s = 0.25
     min_speed_m_s = 0.01
     max_force_n = 60.0

@@ -1,0 +1,80 @@
+"""Erase Whiteboard: its success rule on a constructed success and constructed failures."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from fawam.sim import make_expert
+from fawam.sim.rollout import run_expert_episode
+from fawam.sim.tasks.erase_whiteboard import BOARD_CENTER, TOOL_LEN_M, EraseWhiteboardEnv
+
+FLAT = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}
+
+
+def hold_at_depth(env, depth_m, seconds, x_m_s=0.0):
+    target = np.array([-0.08, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - depth_m, 0, 0, 0])
+    start, info = env.tool_pose(), None
+    for k in range(int(seconds * 30)):
+        a = start + (target - start) * min(1.0, k / 30)
+        a[0] += x_m_s * k / 30
+        _, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            break
+    return info
+
+
+def test_check_env_passes_with_and_without_cameras():
+    check_env(EraseWhiteboardEnv(render=True, image_width=64, image_height=48), skip_render_check=True)
+    check_env(EraseWhiteboardEnv(render=False), skip_render_check=True)
+
+
+def test_privileged_expert_erases_the_board():
+    env = EraseWhiteboardEnv(render=False)
+    info = run_expert_episode(env, make_expert("erase_whiteboard", env, seed=0), seed=0)
+    assert info["success"] and info["failure_reason"] is None
+    assert info["progress"] >= 0.95
+
+
+def test_pressing_without_moving_erases_nothing():
+    env = EraseWhiteboardEnv(render=False, time_limit_s=3.0)
+    env.reset(seed=0, options=FLAT)
+    info = hold_at_depth(env, 0.005, seconds=4.0)
+    assert info["progress"] == 0.0 and not info["success"]
+    assert info["failure_reason"] == "timeout"
+
+
+def test_over_pressing_jams():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=0, options=FLAT)
+    info = hold_at_depth(env, 0.016, seconds=3.0, x_m_s=0.03)  # ~32 N, above the 25 N jam level
+    assert info["failure_reason"] == "jammed" and not info["success"]
+
+
+def test_lifting_off_mid_task_is_lost_contact():
+    env = EraseWhiteboardEnv(render=False)
+    env.reset(seed=0, options=FLAT)
+    hold_at_depth(env, 0.005, seconds=2.0, x_m_s=0.03)
+    info = hold_at_depth(env, -0.03, seconds=3.0)
+    assert info["failure_reason"] == "lost_contact"
+
+
+def test_perturbation_tilts_the_board_at_the_seeded_time():
+    env = EraseWhiteboardEnv(render=False, perturbation=True)
+    env.reset(seed=5)
+    theta0, t_p = env.board_theta, env.perturbation["t_s"]
+    while env.t_s < t_p - 0.1:
+        env.step(env.home_pose)
+    assert env.board_theta == pytest.approx(theta0)
+    while env.t_s < t_p + env.perturbation_duration_s + 0.05:
+        env.step(env.home_pose)
+    assert env.board_theta == pytest.approx(theta0 + env.perturbation["delta_inclination_rad"])
+
+
+def test_same_seed_same_variation_and_disjoint_seeds_differ():
+    env = EraseWhiteboardEnv(render=False)
+    a = env.reset(seed=11)[1]["variation"]
+    b = env.reset(seed=11)[1]["variation"]
+    c = env.reset(seed=12)[1]["variation"]
+    assert a == b and a != c
+    lo, hi = env.variation_ranges["inclination_rad"]
+    assert lo <= a["inclination_rad"] <= hi
