@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from fawam.sim import make_expert
 from fawam.sim.rollout import run_expert_episode
@@ -21,11 +20,6 @@ def hold_at_depth(env, depth_m, seconds, x_m_s=0.0):
         if term or trunc:
             break
     return info
-
-
-def test_check_env_passes_with_and_without_cameras():
-    check_env(EraseWhiteboardEnv(render=True, image_width=64, image_height=48), skip_render_check=True)
-    check_env(EraseWhiteboardEnv(render=False), skip_render_check=True)
 
 
 def test_privileged_expert_erases_the_board():
@@ -68,13 +62,3 @@ def test_perturbation_tilts_the_board_at_the_seeded_time():
     while env.t_s < t_p + env.perturbation_duration_s + 0.05:
         env.step(env.home_pose)
     assert env.board_theta == pytest.approx(theta0 + env.perturbation["delta_inclination_rad"])
-
-
-def test_same_seed_same_variation_and_disjoint_seeds_differ():
-    env = EraseWhiteboardEnv(render=False)
-    a = env.reset(seed=11)[1]["variation"]
-    b = env.reset(seed=11)[1]["variation"]
-    c = env.reset(seed=12)[1]["variation"]
-    assert a == b and a != c
-    lo, hi = env.variation_ranges["inclination_rad"]
-    assert lo <= a["inclination_rad"] <= hi

@@ -12,9 +12,10 @@ a tile is peeled while the blade covers it, the normal force lies inside the ban
 [4.5, 11.5] N and the blade moves along the cucumber axis at >= 1 cm/s (a swivel peeler cuts
 both ways); a tile is gone after about its own length of such travel under the blade.
 Jammed: the blade-cucumber force above 15 N for 0.25 s (the blade bit too deep).
-At the impedance stiffness (2000 N/m in series with the contact) the band is about +-2 mm of
-press depth around the 8 N target, so a height error of a camera estimate (5 mm std) takes an
-open-loop press out of the band for the whole stroke.
+The press stiffness (2000 N/m impedance in series with the contact, measured 1970 N/m) makes
+the band +-1.8 mm of press depth around the 8 N target; with a flat top line that error is the
+same along the whole stroke, so a camera-grade height estimate (5 mm std) pressed open loop
+leaves the band (or jams) in about 70% of episodes.
 Success: every tile of the strip peeled. Perturbation: the table (cucumber) height changes by
 8-15 mm, up or down, over 0.5 s at a seeded time during the stroke.
 """
@@ -38,7 +39,7 @@ BLADE_HALF = (0.006, 0.02, 0.0015)
 BLADE_DROP_M = 0.06        # blade centre below the wrist
 TOOL_LEN_M = BLADE_DROP_M + BLADE_HALF[2]  # wrist to blade edge
 # Force per metre of press depth past first touch, measured with this contact and the default
-# 2000 N/m impedance (the two springs in series); the open-loop expert is calibrated with it.
+# 2000 N/m impedance (the two springs in series: 7.87 N at 4 mm); the open-loop press uses it.
 PRESS_STIFFNESS_N_PER_M = 1970.0
 SKIN_RGBA = np.array([0.12, 0.38, 0.12, 1.0])
 FLESH_RGBA = np.array([0.85, 0.92, 0.62, 1.0])
@@ -48,7 +49,7 @@ class PeelCucumberEnv(ContactTaskEnv):
     task_name = "peel_cucumber"
     instruction = "peel the skin strip off the top of the cucumber"
     variation_ranges = {"height_m": (-0.025, 0.025)}
-    perturbation_time_range_s = (3.0, 6.0)
+    perturbation_time_range_s = (2.5, 5.0)
     force_band_n = (4.5, 11.5)
     jam_force_n = 15.0
     jam_time_s = 0.25

@@ -1,0 +1,76 @@
+"""Behaviour every task of the suite shares: gymnasium conformance, a constructed success by the
+privileged expert, the time limit, seeded variation and the switchable perturbation."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from fawam.sim import TASK_NAMES, make_env, make_expert
+from fawam.sim.env import FAILURE_REASONS
+from fawam.sim.rollout import run_expert_episode
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_check_env_passes_with_and_without_cameras(task):
+    check_env(make_env(task, render=True, image_width=64, image_height=48), skip_render_check=True)
+    check_env(make_env(task, render=False), skip_render_check=True)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_privileged_expert_succeeds_by_the_task_rule(task):
+    env = make_env(task, render=False)
+    info = run_expert_episode(env, make_expert(task, env, seed=1), seed=1)
+    assert info["success"], info["failure_reason"]
+    assert info["failure_reason"] is None and info["t_s"] < env.config.time_limit_s
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_holding_still_times_out_unsuccessfully(task):
+    env = make_env(task, render=False, time_limit_s=2.0)
+    env.reset(seed=0)
+    for _ in range(70):
+        _, reward, term, trunc, info = env.step(env.home_pose)
+        if term or trunc:
+            break
+    assert trunc and not term and reward == 0.0
+    assert info["failure_reason"] == "timeout" and not info["success"]
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_variation_is_seeded_and_within_range(task):
+    env = make_env(task, render=False)
+    a = env.reset(seed=7)[1]["variation"]
+    assert a == env.reset(seed=7)[1]["variation"]
+    assert a != env.reset(seed=8)[1]["variation"]
+    for k, (lo, hi) in env.variation_ranges.items():
+        assert lo <= a[k] <= hi
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_perturbation_changes_the_geometry_only_when_switched_on(task):
+    def geometry_after(perturbation: bool) -> dict:
+        env = make_env(task, render=False, perturbation=perturbation, time_limit_s=20.0)
+        env.reset(seed=3)
+        t_end = env.perturbation["t_s"] + env.perturbation_duration_s + 0.1
+        before = env.geometry()
+        while env.t_s < t_end:
+            env.step(env.home_pose)
+        return before, env.geometry()
+
+    before, after = geometry_after(False)
+    assert _same(before, after)
+    before, after = geometry_after(True)
+    assert not _same(before, after)
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_failure_reasons_are_from_the_fixed_list(task):
+    env = make_env(task, render=False)
+    for seed in (0, 1):
+        expert = make_expert(task, env, mode="noisy", seed=seed)
+        info = run_expert_episode(env, expert, seed=seed)
+        assert info["success"] or info["failure_reason"] in FAILURE_REASONS
+
+
+def _same(a: dict, b: dict) -> bool:
+    return all(np.allclose(np.asarray(a[k], dtype=float), np.asarray(b[k], dtype=float)) for k in a)
