@@ -60,6 +60,22 @@ def euler_xyz_to_mat(angles: np.ndarray) -> np.ndarray:
     return rx @ ry @ rz
 
 
+def rot_x(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def mat_to_euler_xyz(R: np.ndarray) -> np.ndarray:
+    """Hinge angles (a, b, c) with R = Rx(a) Ry(b) Rz(c): the inverse of euler_xyz_to_mat."""
+    b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
+    return np.array([np.arctan2(-R[1, 2], R[2, 2]), b, np.arctan2(-R[0, 1], R[0, 0])])
+
+
 def robot_xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo: np.ndarray,
               workspace_hi: np.ndarray) -> tuple[str, str, str]:
     """(worldbody fragment, actuator fragment, sensor fragment) for the tool robot."""

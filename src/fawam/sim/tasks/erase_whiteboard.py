@@ -12,7 +12,7 @@ import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
-from fawam.sim.robot import ToolSpec
+from fawam.sim.robot import ToolSpec, rot_y
 
 BOARD_CENTER = np.array([0.0, 0.0, 0.08])
 BOARD_HALF = (0.20, 0.15, 0.01)
@@ -20,13 +20,10 @@ INK_X = (-0.08, 0.08)      # ink region in the board frame, metres
 INK_Y = (-0.04, 0.04)
 CELL_M = 0.02
 ERASER_HALF = (0.02, 0.03, 0.012)
+INK_RGBA = np.array([0.1, 0.2, 0.8, 1.0])
+BOARD_RGBA = np.array([0.96, 0.96, 0.96, 1.0])
 ERASER_DROP_M = 0.05       # eraser centre below the wrist
 TOOL_LEN_M = ERASER_DROP_M + ERASER_HALF[2]  # wrist to eraser face
-
-
-def rot_y(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
 def quat_y(theta: float) -> np.ndarray:
@@ -99,7 +96,7 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     def reset_task(self, variation):
         self._set_board(variation["inclination_rad"], variation["height_m"])
         self.ink = np.ones(len(self.cells_xy))
-        self.model.geom_rgba[self._cell_geoms, 3] = 1.0
+        self.model.geom_rgba[self._cell_geoms] = INK_RGBA
         self._jam_s = 0.0
 
     def apply_perturbation(self, frac):
@@ -129,7 +126,12 @@ class EraseWhiteboardEnv(ContactTaskEnv):
         under = (np.abs(local[:, 0]) <= ERASER_HALF[0]) & (np.abs(local[:, 1]) <= ERASER_HALF[1])
         if under.any():
             self.ink[under] = np.maximum(0.0, self.ink[under] - dt / self.erase_time_s)
-            self.model.geom_rgba[self._cell_geoms[under], 3] = np.maximum(self.ink[under], 0.0)
+            # Opaque blend towards the board colour, hidden when clean: translucent geoms cost
+            # about 3x the render time on the CPU rasteriser.
+            ink = self.ink[under, None]
+            rgba = ink * INK_RGBA + (1.0 - ink) * BOARD_RGBA
+            rgba[:, 3] = np.where(ink[:, 0] > 0.0, 1.0, 0.0)
+            self.model.geom_rgba[self._cell_geoms[under]] = rgba
 
     def progress(self):
         return float(np.mean(self.ink <= 0.0))
