@@ -28,7 +28,7 @@ class ActionDiTConfig:
     wrench_dim: int = 6
     proprio_dim: int = 9          # P
     chunk_len: int = 30           # T_a: 1 s of actions at 30 Hz, one chunk per 1 Hz query
-    hidden_dim: int = 128
+    hidden_dim: int = 96
     depth: int = 6                # must equal the video DiT's depth
     num_heads: int = 2
     mlp_ratio: float = 4.0

@@ -66,7 +66,7 @@ class ResBlock(nn.Module):
 @dataclass
 class AutoencoderConfig:
     latent_channels: int = 8
-    channels: tuple = (32, 64, 128)  # one stride-2 stage per entry: 3 entries = 8x downsampling
+    channels: tuple = (16, 32, 64)   # one stride-2 stage per entry: 3 entries = 8x downsampling
     l1_weight: float = 0.0           # optional small L1 term beside the MSE (sharper edges)
 
 

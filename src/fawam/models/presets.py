@@ -6,6 +6,7 @@ small: the CPU reproduction; one chunk (video features once + 10 action flow ste
 paper: GPU scale (GE-like widths; paper resolution 192 x 256, Appendix).
 """
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 
@@ -58,10 +59,12 @@ def _tiny():
 def _small():
     return ModelPreset(
         image_hw=(96, 128),
-        autoencoder=AutoencoderConfig(latent_channels=8, channels=(32, 64, 128)),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(16, 32, 64)),  # ~30 img/s train, 1 thread
         video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=2,
                              hidden_dim=192, depth=6, num_heads=3),
-        action=ActionDiTConfig(chunk_len=30, hidden_dim=128, depth=6, num_heads=2, video_dim=192,
+        # The decoder is narrower than the video model (as GE-Act's is): its 10 flow steps per
+        # chunk cost as much as the one video forward at this width (bench_models.py).
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=96, depth=6, num_heads=2, video_dim=192,
                                force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
     )
 
@@ -77,9 +80,11 @@ def _paper():
     )
 
 
-MODEL_PRESETS = {"tiny": _tiny, "small": _small, "paper": _paper}
+MODEL_PRESETS = {"tiny": _tiny(), "small": _small(), "paper": _paper()}
 
 
 def get_preset(name) -> ModelPreset:
-    """A fresh copy of a named preset (edit it freely, e.g. dataclasses.replace for ablations)."""
-    return MODEL_PRESETS[name]()
+    """A private copy of a named preset (edit it freely, e.g. dataclasses.replace for ablations)."""
+    if name not in MODEL_PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {list(MODEL_PRESETS)}")
+    return copy.deepcopy(MODEL_PRESETS[name])
