@@ -1,0 +1,14 @@
+"""The data layer (SPEC section 4): the multi-rate episode store and its recorder.
+
+    write_episode(root, episode) -> Path      atomic, checksummed episode directory
+    load_episode(path) -> Episode             verified; EpisodeCorruptError names the bad file
+    EpisodeStore(root)                        listing, resuming, iteration that skips damaged episodes
+    Recorder                                  rollout on_step hook -> episode dict
+"""
+
+from fawam.data.store import (SCHEMA_VERSION, CorruptEpisodeWarning, Episode, EpisodeCorruptError,
+                              EpisodeExistsError, EpisodeStore, Recorder, load_episode, read_meta,
+                              verify_episode, write_episode)
+
+__all__ = ["SCHEMA_VERSION", "CorruptEpisodeWarning", "Episode", "EpisodeCorruptError", "EpisodeExistsError",
+           "EpisodeStore", "Recorder", "load_episode", "read_meta", "verify_episode", "write_episode"]
