@@ -33,7 +33,7 @@ def _cmd_demo(args) -> int:
     expert = make_expert(args.task, env, mode=args.mode, seed=args.seed)
     recorder = Recorder(env, seed=args.seed, mode=args.mode)
     info = run_expert_episode(env, expert, seed=args.seed, on_step=recorder.on_step)
-    episode_dir = write_episode(out / "episodes", recorder.episode())
+    episode_dir = write_episode(out / "episodes", recorder.episode(), overwrite=True)
     env.close()
     video = render_episode_video(episode_dir, out / f"{args.task}.mp4")
     plot = plot_episode(episode_dir, out / f"{args.task}_wrench.png")
@@ -46,19 +46,9 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    from fawam.collect import collect, collect_preset
-    from fawam.sim import TASK_NAMES
+    from fawam.collect import run_from_args
 
-    if args.preset:
-        collect_preset(args.preset, tasks=args.task or list(TASK_NAMES), root=args.out, workers=args.workers)
-        return 0
-    if not args.task or args.episodes is None:
-        print("fawam collect: give --preset, or --task and --episodes", file=sys.stderr)
-        return 2
-    for task in args.task:
-        collect(task, args.episodes, args.out, workers=args.workers, first_seed=args.first_seed, mode=args.mode,
-                image_width=args.image_width, image_height=args.image_height, perturbation=args.perturbation)
-    return 0
+    return run_from_args(args)
 
 
 def _cmd_viz(args) -> int:
@@ -92,16 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_demo)
 
     s = sub.add_parser("collect", help="collect scripted-expert demonstrations into the episode store")
-    s.add_argument("--task", nargs="+", choices=TASK_NAMES)
-    s.add_argument("--episodes", type=int)
-    s.add_argument("--preset", choices=PRESET_NAMES)
-    s.add_argument("--workers", type=int, default=2)
-    s.add_argument("--first-seed", type=int, default=0)
-    s.add_argument("--mode", default="privileged", choices=EXPERT_MODES)
-    s.add_argument("--image-width", type=int, default=128)
-    s.add_argument("--image-height", type=int, default=96)
-    s.add_argument("--perturbation", action="store_true")
-    s.add_argument("--out", default="data/demos")
+    from fawam.collect import add_arguments
+
+    add_arguments(s)
     s.set_defaults(func=_cmd_collect)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")

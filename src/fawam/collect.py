@@ -31,11 +31,8 @@ from pathlib import Path
 from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, Recorder, provenance, read_meta,
                               write_episode)
 from fawam.presets import COLLECT_PRESETS, get_preset
-
-
-def expert_seed(seed: int) -> int:
-    """The expert's own RNG seed for env seed `seed` (the rule of sim.rollout.expert_success_rate)."""
-    return 10_000_019 * (seed + 1) % (2**31)
+from fawam.sim.experts import EXPERT_MODES
+from fawam.sim.rollout import expert_seed  # imports no mujoco: the parent never does
 
 
 @dataclass(frozen=True)
@@ -297,13 +294,13 @@ def format_summary(s: dict) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `collect`; shared with the `fawam collect` CLI."""
-    p.add_argument("--root", required=True, help="episode store root directory")
+    p.add_argument("--root", "--out", dest="root", default="data/demos", help="episode store root directory")
     p.add_argument("--task", action="append", dest="tasks", help="task name (repeatable; default with --preset: all)")
     p.add_argument("--preset", choices=list(COLLECT_PRESETS), help="episodes and image size from COLLECT_PRESETS")
     p.add_argument("--episodes", type=int, help="episodes per task (with --task)")
     p.add_argument("--first-seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--mode", default="privileged", help="expert mode (privileged, noisy, noisy_force)")
+    p.add_argument("--mode", default="privileged", choices=EXPERT_MODES, help="scripted expert mode")
     p.add_argument("--image-width", type=int, default=128)
     p.add_argument("--image-height", type=int, default=96)
     p.add_argument("--perturbation", action="store_true", help="apply the task's mid-episode perturbation")
