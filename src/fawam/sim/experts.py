@@ -69,6 +69,18 @@ class PressRegulator:
         return self.offset_m
 
 
+    def descend(self, depth_m: float, force_normal_n: float, speed_m_s: float, touch_n: float) -> tuple[float, bool]:
+        """One step of the guarded move onto the surface: with feedback, go in until the force
+        passes `touch_n` (the estimate may be off either way); without, to the nominal depth.
+        Returns (new depth, touching); on touching the regulator starts from that depth."""
+        goal = self.cfg.max_offset_m if self.cfg.force_feedback else self.nominal_m
+        depth_m = min(depth_m + speed_m_s * self.dt_s, goal)
+        touching = force_normal_n > touch_n if self.cfg.force_feedback else depth_m >= goal
+        if touching:
+            self.offset_m = depth_m if self.cfg.force_feedback else goal
+        return depth_m, touching
+
+
 class Expert:
     """Base class; a task's expert plans from `self.geo` (true or estimated geometry)."""
 

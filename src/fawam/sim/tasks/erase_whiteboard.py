@@ -194,12 +194,8 @@ class EraseWhiteboardExpert(Expert):
                 self.phase = "descend"
             p = target_xy
         elif self.phase == "descend":
-            # Guarded move with feedback: go down until touching; without: to the nominal depth.
-            goal = self.cfg.max_offset_m if self.cfg.force_feedback else self.press.nominal_m
-            self.depth_m = min(self.depth_m + 0.03 * dt, goal)
-            touching = f_n > 2.0 if self.cfg.force_feedback else self.depth_m >= goal
+            self.depth_m, touching = self.press.descend(self.depth_m, f_n, speed_m_s=0.03, touch_n=2.0)
             if touching:
-                self.press.offset_m = self.depth_m if self.cfg.force_feedback else goal
                 self.phase = "stroke"
             p = self.path[0]
         else:

@@ -273,12 +273,8 @@ class WipeVaseExpert(Expert):
                 self.phase = "descend"
             return self.pose.copy()
         if self.phase == "descend":
-            # Guarded move with feedback: go in until touching; without: to the nominal depth.
-            goal = self.cfg.max_offset_m if self.cfg.force_feedback else self.press.nominal_m
-            self.depth_m = min(self.depth_m + self.descent_speed_m_s * dt, goal)
-            touching = f_n > self.touch_n if self.cfg.force_feedback else self.depth_m >= goal
+            self.depth_m, touching = self.press.descend(self.depth_m, f_n, self.descent_speed_m_s, self.touch_n)
             if touching:
-                self.press.offset_m = self.depth_m if self.cfg.force_feedback else goal
                 self.phase = "settle"
         elif self.phase == "settle":
             self.depth_m = self.press.update(f_n, True)
