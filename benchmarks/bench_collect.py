@@ -34,7 +34,7 @@ def main() -> None:
     wall = time.perf_counter() - t0
     for task, s in summaries.items():
         print(f"{task:17s} collected {s['collected']:3d} skipped {s['skipped']:3d} successes {s['successes']:3d} "
-              f"failures {s['failures']} wall {s['wall_s']:.0f} s rollout wall/episode {s['sim_s_mean']:.1f} s", flush=True)
+              f"failures {s['failures']} wall {s['wall_s']:.0f} s rollout wall/episode {s['sim_s_mean'] or 0:.1f} s", flush=True)
     collected = sum(s["collected"] for s in summaries.values())
     size = disk_bytes(root)
     print(f"total: {collected} episodes collected in {wall / 60:.1f} min with {args.workers} workers "
