@@ -104,3 +104,18 @@ def test_invalid_config_is_refused():
 def test_registered_id_builds_the_task():
     env = gym.make("fawam/EraseWhiteboard-v0", render=False)
     assert env.unwrapped.task_name == "erase_whiteboard"
+
+
+def test_ticking_at_120hz_matches_stepping_at_30hz():
+    a, b = EraseWhiteboardEnv(render=False), EraseWhiteboardEnv(render=False)
+    a.reset(seed=9)
+    b.reset(seed=9)
+    target = a.tool_pose() + np.array([0.01, 0.0, -0.02, 0.0, 0.0, 0.0])
+    ticks = [a.tick(target) for _ in range(8)]
+    infos = [b.step(target)[4] for _ in range(2)]
+    np.testing.assert_array_equal([t["wrench_filtered"] for t in ticks],
+                                  np.concatenate([i["wrench_filtered"] for i in infos]))
+    assert ticks[-1]["t_s"] == pytest.approx(8 / 120)
+    np.testing.assert_array_equal(a.observation()["wrench"], b.observation()["wrench"])
+    with pytest.raises(ValueError, match="non-finite"):
+        a.tick(np.full(6, np.nan))

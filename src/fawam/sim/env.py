@@ -326,7 +326,7 @@ class ContactTaskEnv(gym.Env):
         self._done_reason: str | None = None
         self._success = False
         self._last = self._empty_tick_record()
-        return self._observation(), self._info(action_clipped=False)
+        return self.observation(), self._info(action_clipped=False)
 
     def _physics_wrench(self) -> np.ndarray:
         """Environment-on-tool wrench in the sensor (wrist) frame, from MuJoCo's sensors."""
@@ -352,42 +352,67 @@ class ContactTaskEnv(gym.Env):
         c = np.clip(a, self.workspace_lo, self.workspace_hi)
         return c, bool(np.any(c != a))
 
-    def step(self, action):
+    @property
+    def episode_over(self) -> bool:
+        return self._success or self._done_reason is not None
+
+    def tick(self, action) -> dict:
+        """Advance one wrench period (1/120 s) holding the target wrist pose `action`.
+
+        The finest step of the suite, for a runtime that commands at the wrench rate (the
+        corrector may run at up to 120 Hz). Same checking and clipping as `step`. Returns the
+        tick record: t_s, wrench_raw [6], wrench_filtered [6], contact_force_n, action_clipped,
+        and the episode status (success, failure_reason, terminated, truncated)."""
         a = self.check_action(action)
-        if self._done_reason is not None or self._success:
-            raise RuntimeError(f"{self.task_name}: step() after the episode ended; call reset()")
+        if self.episode_over:
+            raise RuntimeError(f"{self.task_name}: tick() after the episode ended; call reset()")
         target, clipped = self.clip_action(a)
+        rec = self._advance(target)
+        rec["action_clipped"] = clipped
+        return rec
+
+    def _advance(self, target: np.ndarray) -> dict:
         m, d = self.model, self.data
         d.ctrl[:] = target
-        rec = self._empty_tick_record()
-        for k in range(WRENCH_PER_CONTROL):
-            mujoco.mj_step(m, d, nstep=STEPS_PER_WRENCH)
-            self.t_s = float(d.time)
-            self._update_perturbation()
-            raw = self.sensor.read(self._physics_wrench())
-            filt = self.filter(self.tare(raw))
-            self._tick_contacts = self._gather_contacts()
-            contact_n, _ = self.contact_force()
-            self._wrench_hist = np.roll(self._wrench_hist, -1, axis=0)
-            self._wrench_hist[-1] = filt
-            rec["wrench_t_s"][k], rec["wrench_raw"][k], rec["wrench_filtered"][k] = self.t_s, raw, filt
-            rec["contact_force_n"][k] = contact_n
-            self.task_tick(contact_n)
-            self._check_common(contact_n)
-            if self._done_reason is None and not self._success:
-                self._success, reason = self.task_status()
-                self._done_reason = reason
-            self._tick_contacts = None
-            if self._success or self._done_reason is not None:
-                break
-        self._last = rec
-        terminated = self._success or self._done_reason is not None
+        mujoco.mj_step(m, d, nstep=STEPS_PER_WRENCH)
+        self.t_s = float(d.time)
+        self._update_perturbation()
+        raw = self.sensor.read(self._physics_wrench())
+        filt = self.filter(self.tare(raw))
+        self._tick_contacts = self._gather_contacts()
+        contact_n, _ = self.contact_force()
+        self._wrench_hist = np.roll(self._wrench_hist, -1, axis=0)
+        self._wrench_hist[-1] = filt
+        self.task_tick(contact_n)
+        self._check_common(contact_n)
+        if not self.episode_over:
+            self._success, self._done_reason = self.task_status()
+        self._tick_contacts = None
+        terminated = self.episode_over
         truncated = False
         if not terminated and self.t_s >= self.config.time_limit_s - 1e-9:
             truncated = True
             self._done_reason = "timeout"
-        obs = self._observation()
-        return obs, float(self._success), terminated, truncated, self._info(action_clipped=clipped)
+        return {"t_s": self.t_s, "wrench_raw": raw, "wrench_filtered": filt, "contact_force_n": contact_n,
+                "success": bool(self._success), "failure_reason": self._done_reason,
+                "terminated": terminated, "truncated": truncated}
+
+    def step(self, action):
+        a = self.check_action(action)
+        if self.episode_over:
+            raise RuntimeError(f"{self.task_name}: step() after the episode ended; call reset()")
+        target, clipped = self.clip_action(a)
+        rec = self._empty_tick_record()
+        terminated = truncated = False
+        for k in range(WRENCH_PER_CONTROL):
+            r = self._advance(target)
+            rec["wrench_t_s"][k], rec["wrench_raw"][k], rec["wrench_filtered"][k] = r["t_s"], r["wrench_raw"], r["wrench_filtered"]
+            rec["contact_force_n"][k] = r["contact_force_n"]
+            terminated, truncated = r["terminated"], r["truncated"]
+            if terminated or truncated:
+                break
+        self._last = rec
+        return self.observation(), float(self._success), terminated, truncated, self._info(action_clipped=clipped)
 
     def _check_common(self, contact_n: float) -> None:
         self._max_contact_n = max(self._max_contact_n, contact_n)
@@ -412,7 +437,8 @@ class ContactTaskEnv(gym.Env):
     def proprio(self) -> np.ndarray:
         return np.concatenate([self.tool_pose(), self.tool_velocity()]).astype(np.float32)
 
-    def _observation(self) -> dict:
+    def observation(self) -> dict:
+        """The observation now (renders the cameras); `step` returns it, a runtime may call it."""
         obs = {"wrench": self._wrench_hist.astype(np.float32), "proprio": self.proprio(),
                "instruction": self.instruction}
         if self.config.render:
