@@ -31,6 +31,7 @@ from pathlib import Path
 from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, Recorder, provenance, read_meta,
                               write_episode)
 from fawam.presets import COLLECT_PRESETS, get_preset
+from fawam.sim import TASK_NAMES
 from fawam.sim.experts import EXPERT_MODES
 from fawam.sim.rollout import expert_seed  # imports no mujoco: the parent never does
 
@@ -295,7 +296,8 @@ def format_summary(s: dict) -> str:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `collect`; shared with the `fawam collect` CLI."""
     p.add_argument("--root", "--out", dest="root", default="data/demos", help="episode store root directory")
-    p.add_argument("--task", action="append", dest="tasks", help="task name (repeatable; default with --preset: all)")
+    p.add_argument("--task", action="append", dest="tasks", choices=list(TASK_NAMES),
+                   help="task name (repeatable; default with --preset: all)")
     p.add_argument("--preset", choices=list(COLLECT_PRESETS), help="episodes and image size from COLLECT_PRESETS")
     p.add_argument("--episodes", type=int, help="episodes per task (with --task)")
     p.add_argument("--first-seed", type=int, default=0)
