@@ -1,0 +1,481 @@
+"""The multi-rate closed loop (SPEC 6, paper Sec. 3.3): robot <- safety <- corrector <- chunks.
+
+One loop iteration is one wrench period (tick k, 1/120 s). Rates are whole numbers of ticks:
+
+    every tick              ingest the newest wrench sample (120 Hz), build the command, send it
+    every 4 ticks           observe (images + proprio, 30 Hz); one chunk action lasts 4 ticks
+    every 12 ticks          corrector step (10 Hz; any divisor of 120 Hz up to 120 Hz)
+    every 120 ticks         request a chunk (1 Hz: chunk_len 30 actions at 30 Hz)
+
+In tick k the loop: observes (if due), requests a chunk (if due and none is in flight), takes an
+arrived chunk, runs the corrector (if due), then commands
+
+    base     = chunk.actions[(k - k_obs) // 4]     (zero-order hold of the 30 Hz actions)
+    executed = base + residual[step - step_c]      iff the last corrector gate > tau, else base
+    command  = safety.filter(executed)
+
+and advances the robot one wrench period, after which it reads the new sample.
+
+Chunks. Inference runs on a worker thread (`ChunkWorker`); the loop never waits for it except in
+the ideal simulation mode below. A chunk carries the tick of the observation it was computed
+from; wherever it arrives it is *spliced at the current step*: the step index is the time elapsed
+since its observation, so actions meant for instants that have passed are skipped. Until it
+arrives the previous chunk keeps executing; past the previous chunk's end (or before the first
+chunk, or after a rejected one) the safety layer holds the last command ("no_chunk").
+
+Time of inference, three modes:
+  * realtime robot (`robot.realtime`): wall-clock; a chunk applies at the first tick after it is ready.
+  * simulated, `latency_aware=False`: inference is free in simulated time; the loop waits for the
+    chunk and applies it in the tick it was requested (step 0).
+  * simulated, `latency_aware=True`: simulated time advances by the measured inference time L
+    before the chunk applies. The sim keeps ticking while the worker runs (executing the previous
+    chunk or holding), but never runs more simulated than wall seconds ahead of the request while
+    L is still unknown, so the chunk applies exactly at the first tick k with
+    (k - k_request) / 120 >= L, spliced at step (k - k_obs) // 4.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires, pad_rows
+from fawam.runtime.events import EventLog, to_jsonable
+from fawam.runtime.policy import ChunkWorker, reset_policy
+from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
+
+TRACE_KEYS = ("t_s", "base", "executed", "command", "corrected", "chunk_id", "step", "sample_t_s",
+              "wrench_filtered", "proprio")
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    corrector_hz: float = 10.0          # the paper's 10 Hz; any divisor of the wrench rate up to it
+    obs_hz: float = 30.0                # cameras + proprio
+    action_hz: float = 30.0             # rate of the chunk's actions
+    chunk_len: int = 30                 # T: actions per chunk (1 s at 30 Hz)
+    chunk_period_s: float | None = None  # time between chunk requests; None = chunk_len / action_hz
+    tau: float = 0.8                    # gate threshold: kappa = 1 iff gate > tau
+    latency_aware: bool = False         # simulated robots: inference costs its measured wall time
+    wrench_window: int = 60             # H_f: filtered samples handed to the corrector (0.5 s)
+    record_trace: bool = False          # keep per-tick arrays (tests, plots); the event log is always kept
+
+    @property
+    def period_s(self) -> float:
+        return self.chunk_period_s if self.chunk_period_s is not None else self.chunk_len / self.action_hz
+
+    def ticks(self, wrench_hz: float) -> dict[str, int]:
+        """Ticks per observation / action / corrector call / chunk request; raises if not whole."""
+        self.validate()
+        out = {}
+        for name, hz_or_s, per in (("obs", self.obs_hz, True), ("action", self.action_hz, True),
+                                   ("corrector", self.corrector_hz, True), ("chunk", self.period_s, False)):
+            n = wrench_hz / hz_or_s if per else wrench_hz * hz_or_s
+            if abs(n - round(n)) > 1e-9 or round(n) < 1:
+                what = f"{name} rate {hz_or_s} Hz" if per else f"chunk period {hz_or_s} s"
+                raise ValueError(f"{what} is not a whole number (>= 1) of {wrench_hz} Hz wrench ticks")
+            out[name] = int(round(n))
+        if out["obs"] != out["action"]:
+            raise ValueError(f"obs_hz {self.obs_hz} and action_hz {self.action_hz} must be equal (one action per frame)")
+        return out
+
+    def validate(self) -> None:
+        for name in ("corrector_hz", "obs_hz", "action_hz"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"RuntimeConfig.{name} must be positive, got {v}")
+        if self.chunk_len < 1 or self.wrench_window < 1:
+            raise ValueError("RuntimeConfig.chunk_len and wrench_window must be >= 1")
+        if not (np.isfinite(self.period_s) and self.period_s > 0):
+            raise ValueError(f"RuntimeConfig.chunk_period_s must be positive, got {self.chunk_period_s}")
+        if not np.isfinite(self.tau):
+            raise ValueError(f"RuntimeConfig.tau must be finite, got {self.tau}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RuntimeConfig":
+        known = {f.name for f in fields(cls)}
+        if set(d) - known:
+            raise ValueError(f"unknown RuntimeConfig keys {sorted(set(d) - known)}; valid: {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass
+class Chunk:
+    id: int
+    obs_tick: int
+    actions: np.ndarray            # [T, 6]
+    wrenches: np.ndarray | None    # [T, 6]
+    start_tick: int
+    obs_time_s: float              # loop clock at the observation
+
+
+@dataclass
+class Residual:
+    chunk_id: int
+    step: int                      # chunk step of the corrector call: row j applies to step + j
+    rows: np.ndarray | None        # [H_r, 6] as applied (capped), None when the gate did not fire
+
+
+@dataclass
+class Rollout:
+    summary: dict
+    events: list[dict]
+    trace: dict[str, np.ndarray] | None = None
+    log_dir: Path | None = None
+
+
+def _snapshot(obs):
+    """A deep copy of the observation for the worker thread (robots may reuse buffers)."""
+    if isinstance(obs, dict):
+        return {k: _snapshot(v) for k, v in obs.items()}
+    if isinstance(obs, np.ndarray):
+        return obs.copy()
+    return obs
+
+
+class ControlLoop:
+    """Runs rollouts of `policy` (+ `corrector`) on `robot` through the safety layer.
+
+        loop = ControlLoop(SimRobot(env), policy, corrector, RuntimeConfig(), SafetyConfig())
+        rollout = loop.run(seed=0, duration_s=10.0, log_dir="runs/x")   # events.jsonl + summary.json
+    """
+
+    def __init__(self, robot, policy, corrector=None, config: RuntimeConfig | None = None,
+                 safety: SafetyConfig | None = None):
+        self.robot, self.policy = robot, policy
+        self.corrector = corrector if corrector is not None else NullCorrector()
+        self.config = config or RuntimeConfig()
+        self.safety_config = safety or SafetyConfig()
+        self.hz = float(robot.wrench_hz)
+        self.tick_of = self.config.ticks(self.hz)
+        self.safety_config.validate()
+        self.worker = ChunkWorker(policy)
+
+    def close(self) -> None:
+        self.worker.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---- one rollout -----------------------------------------------------------------------------
+    def run(self, seed: int | None = None, options: dict | None = None, duration_s: float | None = None,
+            log_dir: str | Path | None = None, meta: dict | None = None) -> Rollout:
+        cfg, robot = self.config, self.robot
+        log_dir = Path(log_dir) if log_dir is not None else None
+        self.log = EventLog(log_dir / "events.jsonl" if log_dir is not None else None)
+        self.safety = SafetyLayer(self.safety_config, robot.workspace_lo, robot.workspace_hi, emit=self._emit)
+        n_ticks = None if duration_s is None else int(round(duration_s * self.hz))
+        self._init_state()
+        reset_policy(self.policy, seed)
+        self.corrector.reset()
+        robot.reset(seed=seed, options=options)
+        self._t0_robot = robot.time_s()
+        self.log.start_clock()
+        self.k = 0
+        self.log.emit("rollout_start", 0.0, seed=seed, options=options, config=cfg.to_dict(),
+                      safety=self.safety_config.to_dict(), ticks=self.tick_of, wrench_hz=self.hz,
+                      robot=type(robot).__name__, realtime=bool(robot.realtime),
+                      corrector=type(self.corrector).__name__, policy=type(self.policy).__name__, meta=meta)
+        self._ingest(robot.read_wrench(), count=False)  # the reset sample: the window's newest entry, not a tick's
+        status: dict[str, Any] = {"done": False}
+        try:
+            while n_ticks is None or self.k < n_ticks:
+                self._tick()
+                status = dict(robot.status())
+                self.k += 1
+                if status.get("done"):
+                    break
+        except Exception as e:
+            self.log.emit("error", self._now(), error=f"{type(e).__name__}: {e}")
+            self.log.close()
+            self._drain()
+            raise
+        self._drain()
+        summary = self._summary(seed, status, meta)
+        self.log.emit("rollout_end", self._now(), status=status, summary=summary)
+        self.log.close()
+        if log_dir is not None:
+            (log_dir / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2))
+        trace = {k: np.array(v) for k, v in self._trace.items()} if cfg.record_trace else None
+        return Rollout(summary, self.log.events, trace, log_dir)
+
+    def _init_state(self) -> None:
+        H = self.config.wrench_window
+        # ring buffers: [H_f, 6] measured filtered wrench and the prediction at each sample's time;
+        # zeros before the first samples, as the env's obs["wrench"]
+        self._ring, self._pred_ring, self._pos = np.zeros((H, 6)), np.zeros((H, 6)), 0
+        self.obs = None
+        self.obs_tick, self.obs_time_s = -1, 0.0
+        self.chunk: Chunk | None = None
+        self.residual: Residual | None = None
+        self.next_request_tick = 0
+        self.request_tick = -1
+        self.request_obs_tick = -1
+        self.n_requests = 0
+        self.chunk_starts: list[dict] = []
+        self.inference_s: list[float] = []
+        self.counts = {"wrench_samples": 0, "observations": 0, "observe_errors": 0, "chunks_applied": 0,
+                       "chunks_rejected": 0, "chunks_discarded": 0, "requests_deferred": 0, "corrector_calls": 0,
+                       "corrector_skipped": 0, "corrector_errors": 0, "gate_activations": 0, "ticks_with_residual": 0}
+        self._trace = {k: [] for k in TRACE_KEYS}
+        self._now_k, self._now_s = -1, 0.0
+        self._wall_start = time.perf_counter()
+
+    def _now(self) -> float:
+        """The loop clock, fixed for the tick: simulated seconds (tick / rate) or, on a realtime
+        robot, its clock at the start of the tick."""
+        if self.robot.realtime:
+            if self._now_k != self.k:
+                self._now_k, self._now_s = self.k, self.robot.time_s() - self._t0_robot
+            return self._now_s
+        return self.k / self.hz
+
+    def _step_of(self, chunk: Chunk) -> int:
+        """Chunk step for this tick: the time elapsed since the chunk's observation, in actions
+        (whole ticks in simulation, the robot clock on hardware, where a tick can be late)."""
+        if self.robot.realtime:
+            return int(math.floor((self._now() - chunk.obs_time_s) * self.config.action_hz + 1e-9))
+        return (self.k - chunk.obs_tick) // self.tick_of["action"]
+
+    def _emit(self, kind: str, **fields) -> None:
+        self.log.emit(kind, self._now(), **fields)
+
+    # ---- the tick --------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        k, t = self.k, self.tick_of
+        if k % t["obs"] == 0:
+            self._observe()
+        if self.worker.pending:
+            self._resolve()
+        if k >= self.next_request_tick and self.obs is not None:
+            if not self.worker.pending:
+                self._request()
+                self._resolve()
+            elif k == self.next_request_tick:  # the previous inference is still running: request when it is done
+                self.counts["requests_deferred"] += 1
+                self._emit("chunk_deferred", in_flight=self.worker.request_id)
+        if k % t["corrector"] == 0:
+            self._correct()
+        base, step = self._base()
+        executed = base
+        if base is not None and self.residual is not None and self.residual.rows is not None \
+                and self.residual.chunk_id == self.chunk.id and 0 <= step - self.residual.step < len(self.residual.rows):
+            executed = apply_residual(base, self.residual.rows[step - self.residual.step])
+            self.counts["ticks_with_residual"] += 1
+        command = self.safety.filter(executed, self.robot.time_s())
+        if command is not None:
+            self.robot.command(command)
+        self.robot.advance()
+        sample = self._ingest(self.robot.read_wrench())
+        if self.config.record_trace:
+            nan6 = np.full(6, np.nan)
+            tr = self._trace
+            tr["t_s"].append(k / self.hz)
+            tr["base"].append(nan6 if base is None else base)
+            tr["executed"].append(nan6 if executed is None else executed)
+            tr["command"].append(nan6 if command is None else command)
+            tr["corrected"].append(int(executed is not base))  # a fired gate's residual row was added
+            tr["chunk_id"].append(-1 if self.chunk is None else self.chunk.id)
+            tr["step"].append(step)
+            tr["sample_t_s"].append(np.nan if sample is None else sample.t_s - self._t0_robot)
+            tr["wrench_filtered"].append(nan6 if sample is None else sample.wrench_filtered)
+            tr["proprio"].append(np.full(12, np.nan) if sample is None else sample.proprio)
+
+    def _base(self) -> tuple[np.ndarray | None, int]:
+        """The chunk action for this tick (zero-order hold), or None past the chunk's end."""
+        c = self.chunk
+        if c is None:
+            return None, -1
+        step = self._step_of(c)
+        if step >= len(c.actions):
+            return None, step
+        return c.actions[step], step
+
+    # ---- sensing -------------------------------------------------------------------------------
+    def _ingest(self, raw_sample, count: bool = True):
+        s = self.safety.ingest(raw_sample)
+        if s is None:
+            return None
+        self.counts["wrench_samples"] += int(count)
+        i = self._pos
+        self._ring[i] = s.wrench_filtered
+        self._pred_ring[i] = self._predicted_wrench_at(s.t_s) if self.chunk is not None and \
+            self.chunk.wrenches is not None else s.wrench_filtered
+        self._pos = (i + 1) % len(self._ring)
+        return s
+
+    def window(self, predicted: bool = False) -> np.ndarray:
+        """The last H_f samples, oldest first. # [H_f, 6]"""
+        ring, i = (self._pred_ring if predicted else self._ring), self._pos
+        return np.concatenate([ring[i:], ring[:i]])
+
+    def _predicted_wrench_at(self, t_s: float) -> np.ndarray:
+        """The active chunk's wrench prediction at robot time t_s: W_j is expected at
+        t_obs + (j + 1) / action_hz; linear in between, clamped at both ends."""
+        c = self.chunk
+        x = ((t_s - self._t0_robot) - c.obs_time_s) * self.config.action_hz - 1.0
+        x = float(np.clip(x, 0.0, len(c.wrenches) - 1))
+        j = int(np.floor(x))
+        if j >= len(c.wrenches) - 1:
+            return c.wrenches[-1]
+        f = x - j
+        return (1.0 - f) * c.wrenches[j] + f * c.wrenches[j + 1]
+
+    def _observe(self) -> None:
+        try:
+            obs = self.robot.observe()
+        except Exception as e:  # noqa: BLE001 - a camera failure is a missing frame, not a crash
+            self.counts["observe_errors"] += 1
+            self._emit("observe_error", error=f"{type(e).__name__}: {e}")
+            return
+        if isinstance(obs, dict):
+            obs = dict(obs)
+            obs["wrench"] = self.window().astype(np.float32)  # the runtime's own 120 Hz window
+        self.obs, self.obs_tick, self.obs_time_s = obs, self.k, self._now()
+        self.counts["observations"] += 1
+
+    # ---- chunks ----------------------------------------------------------------------------------
+    def _request(self) -> None:
+        rid = self.n_requests
+        self.n_requests += 1
+        self.request_tick, self.request_obs_tick = self.k, self.obs_tick
+        self.request_time_s, self.request_obs_time_s = self._now(), self.obs_time_s
+        self.worker.submit(rid, _snapshot(self.obs))
+        period = self.tick_of["chunk"]
+        while self.next_request_tick <= self.k:
+            self.next_request_tick += period
+        self._emit("chunk_request", id=rid, obs_t_s=self.obs_time_s)
+
+    def _resolve(self) -> None:
+        w = self.worker
+        if self.robot.realtime:
+            if not w.done():
+                return
+        elif not self.config.latency_aware:
+            w.wait(None)
+        else:
+            dt_sim = (self.k - self.request_tick) / self.hz
+            while not w.done():
+                elapsed = w.elapsed_s()
+                if elapsed > dt_sim:
+                    return            # L > elapsed > dt_sim: not arrived yet in simulated time
+                w.wait(dt_sim - elapsed + 1e-4)
+            if w.peek().inference_s > dt_sim:
+                return
+        self._arrive(w.take())
+
+    def _arrive(self, res) -> None:
+        self.inference_s.append(res.inference_s)
+        info = {"id": res.request_id, "inference_s": res.inference_s, "request_t_s": self.request_time_s,
+                "obs_t_s": self.request_obs_time_s}
+        if res.error is not None:
+            self.counts["chunks_rejected"] += 1
+            self._emit("chunk_arrival", status="rejected", reason=f"policy error: {res.error}", **info)
+            return
+        actions, wrenches, problem = check_chunk(res.actions, res.wrenches)
+        if actions is None:
+            self.counts["chunks_rejected"] += 1
+            self._emit("chunk_arrival", status="rejected", reason=problem, **info)
+            return
+        chunk = Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k, self.request_obs_time_s)
+        step = self._step_of(chunk)
+        if step >= len(actions):
+            self.counts["chunks_rejected"] += 1
+            self._emit("chunk_arrival", status="rejected", reason=f"expired: arrived at step {step} of {len(actions)}",
+                       **info)
+            return
+        self.chunk, self.residual = chunk, None  # a residual belongs to the chunk it corrected
+        self.counts["chunks_applied"] += 1
+        self.chunk_starts.append({"id": res.request_id, "t_s": self._now(), "request_t_s": info["request_t_s"],
+                                  "start_step": step, "inference_s": res.inference_s})
+        self._emit("chunk_arrival", status="applied", start_step=step, length=len(actions),
+                   has_wrench=wrenches is not None, note=problem, **info)
+
+    # ---- corrector ------------------------------------------------------------------------------
+    def _correct(self) -> None:
+        base, step = self._base()
+        now = self.robot.time_s()
+        if base is None:
+            self.counts["corrector_skipped"] += 1
+            return
+        if not self.safety.wrench_ok(now):
+            self.counts["corrector_skipped"] += 1
+            return
+        c, H_p = self.chunk, int(getattr(self.corrector, "preview_steps", 10))
+        has_pred = c.wrenches is not None
+        args = (self.window(), self.window(predicted=True) if has_pred else None, pad_rows(c.actions, step, H_p),
+                pad_rows(c.wrenches, step, H_p) if has_pred else None, self.safety.sample.proprio.copy())
+        t0 = time.perf_counter()
+        try:
+            out = self.corrector.step(*args)
+        except Exception as e:  # noqa: BLE001 - a failing corrector must leave the base policy running
+            out, err = None, f"{type(e).__name__}: {e}"
+        else:
+            err = None
+        call_s = time.perf_counter() - t0
+        self.counts["corrector_calls"] += 1
+        rows, gate, problem = check_residual(out) if err is None else (None, float("nan"), err)
+        if problem is not None:
+            self.counts["corrector_errors"] += 1
+            self.residual = Residual(c.id, step, None)
+            self.safety.note("residual_rejected", "ignore", problem=problem)
+            self._emit("corrector", chunk=c.id, step=step, gate=gate, kappa=0, residual_norm=None, call_s=call_s,
+                       problem=problem)
+            return
+        kappa = gate_fires(gate, self.config.tau)
+        raw_norm = math.sqrt(float(np.dot(rows.ravel(), rows.ravel())))
+        applied = None
+        if kappa:
+            self.counts["gate_activations"] += 1
+            applied, capped = self.safety.cap_residual(rows)
+            if capped:
+                self.safety.note("residual_cap", "scale", norm_before=raw_norm, norm_after=float(np.linalg.norm(applied)))
+        self.residual = Residual(c.id, step, applied)
+        self._emit("corrector", chunk=c.id, step=step, gate=gate, kappa=int(kappa), residual_norm=raw_norm,
+                   residual_max_trans_m=float(np.max(np.linalg.norm(rows[:, :3], axis=1))),
+                   applied_norm=None if applied is None else float(np.linalg.norm(applied)), call_s=call_s)
+
+    # ---- end -------------------------------------------------------------------------------------
+    def _drain(self) -> None:
+        """A request still in flight at the end: wait for it (the policy is reused) and drop it."""
+        if self.worker.pending:
+            res = self.worker.take()
+            self.counts["chunks_discarded"] += 1
+            self._emit("chunk_discarded", id=res.request_id, inference_s=res.inference_s)
+
+    def _summary(self, seed, status, meta) -> dict:
+        wall = time.perf_counter() - self._wall_start
+        sim = self.k / self.hz
+        inf = np.array(self.inference_s) if self.inference_s else np.zeros(0)
+        c = self.counts
+        return {
+            "seed": seed, "ticks": self.k, "sim_time_s": sim, "wall_time_s": wall,
+            "sim_per_wall": sim / wall if wall > 0 else None,
+            "wrench_samples": c["wrench_samples"], "observations": c["observations"],
+            "observe_errors": c["observe_errors"],
+            "chunks": {"requested": self.n_requests, "applied": c["chunks_applied"], "rejected": c["chunks_rejected"],
+                       "discarded": c["chunks_discarded"], "deferred_requests": c["requests_deferred"],
+                       "starts": self.chunk_starts,
+                       "inference_s": {"mean": float(inf.mean()) if len(inf) else None,
+                                       "median": float(np.median(inf)) if len(inf) else None,
+                                       "max": float(inf.max()) if len(inf) else None}},
+            "corrector": {"type": type(self.corrector).__name__, "hz": self.config.corrector_hz,
+                          "calls": c["corrector_calls"], "skipped": c["corrector_skipped"],
+                          "errors": c["corrector_errors"], "gate_activations": c["gate_activations"],
+                          "ticks_with_residual": c["ticks_with_residual"], "tau": self.config.tau},
+            "safety": {r: v for r, v in self.safety.counts.items() if v["onsets"] or v["ticks"]},
+            "status": status, "latency_aware": self.config.latency_aware,
+            "config": self.config.to_dict(), "safety_config": self.safety_config.to_dict(), "meta": meta,
+        }

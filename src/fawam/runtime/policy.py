@@ -1,0 +1,150 @@
+"""Chunk policies as the runtime sees them, and the worker that runs them off the control loop.
+
+    actions, wrenches = policy.predict_chunk(obs)   # [T, 6] target wrist poses at 30 Hz (absolute,
+                                                    # world frame), [T, 6] predicted wrench or None
+    policy.reset(seed=...)                          # optional: a new episode
+
+`FawamPolicy` (fawam.policies) fits as is. `ChunkWorker` runs one request at a time on a worker
+thread, so the loop keeps commanding while a chunk is inferred; it measures each inference as
+the wall time from submission to the result being ready (queueing included: what the robot waits).
+`ConstantPolicy` and `ReplayPolicy` are trivial policies for tests, benchmarks and baselines.
+"""
+
+from __future__ import annotations
+
+import inspect
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class ChunkPolicy(Protocol):
+    def predict_chunk(self, obs) -> tuple[np.ndarray, np.ndarray | None]:
+        ...
+
+
+def reset_policy(policy, seed: int | None) -> None:
+    """Call `policy.reset(seed=seed)` (or `reset()`) if the policy has one."""
+    reset = getattr(policy, "reset", None)
+    if reset is None:
+        return
+    try:
+        takes_seed = "seed" in inspect.signature(reset).parameters
+    except (TypeError, ValueError):
+        takes_seed = False
+    reset(seed=seed) if takes_seed else reset()
+
+
+@dataclass
+class ChunkResult:
+    request_id: int
+    actions: Any                 # as returned, unchecked (the loop checks it)
+    wrenches: Any
+    error: str | None            # the exception, if predict_chunk raised or returned no pair
+    inference_s: float           # wall seconds from submission to the result being ready
+
+
+class ChunkWorker:
+    """One in-flight `predict_chunk` call on a worker thread."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fawam-chunk")
+        self._future = None
+        self._t_submit = 0.0
+        self.request_id = -1
+
+    @property
+    def pending(self) -> bool:
+        return self._future is not None
+
+    def submit(self, request_id: int, obs) -> None:
+        if self._future is not None:
+            raise RuntimeError("ChunkWorker: a request is already in flight")
+        self.request_id = request_id
+        self._t_submit = time.perf_counter()
+        self._future = self._pool.submit(self._run, request_id, obs, self._t_submit)
+
+    def _run(self, request_id: int, obs, t_submit: float) -> ChunkResult:
+        actions = wrenches = error = None
+        try:
+            out = self.policy.predict_chunk(obs)
+            try:
+                actions, wrenches = out
+            except (TypeError, ValueError):
+                error = f"predict_chunk must return (actions, wrenches), got {type(out).__name__}"
+        except Exception as e:  # noqa: BLE001 - any policy failure is a missing chunk, not a crash
+            error = f"{type(e).__name__}: {e}"
+        return ChunkResult(request_id, actions, wrenches, error, time.perf_counter() - t_submit)
+
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self._t_submit
+
+    def done(self) -> bool:
+        return self._future is not None and self._future.done()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        if self._future is None:
+            return False
+        try:
+            self._future.result(timeout=timeout_s)
+        except TimeoutError:
+            return False
+        return True
+
+    def peek(self) -> ChunkResult:
+        return self._future.result()
+
+    def take(self) -> ChunkResult:
+        res = self._future.result()
+        self._future = None
+        return res
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
+class ConstantPolicy:
+    """Every chunk holds one pose. # actions [T, 6]"""
+
+    def __init__(self, pose, chunk_len: int = 30, wrench=None):
+        self.pose = np.asarray(pose, dtype=np.float64)
+        self.chunk_len = int(chunk_len)
+        self.wrench = None if wrench is None else np.asarray(wrench, dtype=np.float64)
+        self.calls = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.calls = 0
+
+    def predict_chunk(self, obs):
+        self.calls += 1
+        a = np.tile(self.pose, (self.chunk_len, 1))
+        return a, None if self.wrench is None else np.tile(self.wrench, (self.chunk_len, 1))
+
+
+class ReplayPolicy:
+    """Plays back a recorded 30 Hz plan, one chunk per call: call k returns steps
+    [k * stride, k * stride + T) (the last step repeated past the end). With `stride = T` and
+    one call per chunk period it replays the plan in real time, whatever the observation."""
+
+    def __init__(self, actions, wrenches=None, chunk_len: int = 30, stride: int | None = None):
+        self.actions = np.asarray(actions, dtype=np.float64)        # [N, 6]
+        self.wrenches = None if wrenches is None else np.asarray(wrenches, dtype=np.float64)
+        self.chunk_len = int(chunk_len)
+        self.stride = int(stride or chunk_len)
+        self.calls = 0
+        self._lock = threading.Lock()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.calls = 0
+
+    def predict_chunk(self, obs):
+        with self._lock:
+            k, self.calls = self.calls, self.calls + 1
+        idx = np.minimum(np.arange(k * self.stride, k * self.stride + self.chunk_len), len(self.actions) - 1)
+        return self.actions[idx].copy(), None if self.wrenches is None else self.wrenches[idx].copy()
