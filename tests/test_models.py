@@ -141,7 +141,7 @@ def test_autoencoder_maps_images_to_8x_smaller_latents_and_back(H, W):
     assert z.shape == (2, *ae.latent_shape(H, W)) == (2, 8, H // 8, W // 8)
     out = ae.decode(z)
     assert out.shape == (2, 3, H, W) and out.min() >= 0 and out.max() <= 1
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match="not divisible"):
         ae.latent_shape(100, 128)
 
 
@@ -259,7 +259,7 @@ def test_force_encoder_maps_a_60x6_window_to_one_contact_feature():
     enc = ForceEncoder(cfg)
     assert enc(torch.randn(3, 60, 6)).shape == (3, cfg.out_dim)
     assert sum(isinstance(m, torch.nn.Linear) for m in enc.modules()) == 3
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match="expected"):
         enc(torch.randn(3, 30, 6))
 
 
@@ -310,7 +310,7 @@ def test_action_decoder_refuses_video_hidden_states_with_another_block_count():
     model = ActionDiT(cfg)
     b = action_batch(cfg)
     z = torch.randn(2, cfg.chunk_len, cfg.z_dim)
-    with pytest.raises(AssertionError, match="one action block per video block"):
+    with pytest.raises(ValueError, match="one action block per video block"):
         model(z, torch.rand(2), b["video_hidden"][:-1], b["proprio"], b["wrench_window"])
 
 
@@ -417,5 +417,17 @@ def test_get_preset_returns_a_private_copy_and_names_the_valid_presets():
 
 def test_a_preset_with_mismatched_block_counts_is_refused():
     p = tiny()
-    with pytest.raises(AssertionError, match="one action block per video block"):
+    with pytest.raises(ValueError, match="one action block per video block"):
         ModelPreset(p.image_hw, p.autoencoder, p.video, dataclasses.replace(p.action, depth=p.video.depth + 1))
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda p: dataclasses.replace(p, image_hw=(100, 128)), "not divisible"),
+    (lambda p: dataclasses.replace(p, video=dataclasses.replace(p.video, latent_hw=(6, 8))), "latent_hw"),
+    (lambda p: dataclasses.replace(p, video=dataclasses.replace(p.video, latent_channels=4)), "latent_channels"),
+    (lambda p: dataclasses.replace(p, action=dataclasses.replace(p.action, video_dim=32)), "video_dim"),
+    (lambda p: dataclasses.replace(p, action=dataclasses.replace(p.action, num_heads=3)), "num_heads"),
+])
+def test_presets_whose_stages_do_not_fit_raise_value_errors_naming_the_field(change, message):
+    with pytest.raises(ValueError, match=message):
+        change(tiny())

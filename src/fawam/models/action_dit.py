@@ -24,9 +24,10 @@ from .layers import DiTBlock, FinalLayer, TimestepEmbedder, init_linears_
 
 @dataclass
 class ActionDiTConfig:
-    action_dim: int = 9           # A; the action representation is the data layer's choice (SPEC 5)
+    action_dim: int = 6           # A: target wrist pose [x, y, z, rx, ry, rz]; its representation
+                                  # (delta from the current pose) is the data layer's (windows.py)
     wrench_dim: int = 6
-    proprio_dim: int = 9          # P
+    proprio_dim: int = 12         # P: wrist pose + wrist velocity (the env's proprio)
     chunk_len: int = 30           # T_a: 1 s of actions at 30 Hz, one chunk per 1 Hz query
     hidden_dim: int = 96
     depth: int = 6                # must equal the video DiT's depth
@@ -89,9 +90,9 @@ class ActionDiT(nn.Module):
 
     def encode_context(self, video_hidden):
         """Keys/values of every block's cross-attention over video block i's hidden state."""
-        assert len(video_hidden) == len(self.blocks), (
-            f"{len(video_hidden)} video hidden states for {len(self.blocks)} action blocks: "
-            "the decoder needs one action block per video block")
+        if len(video_hidden) != len(self.blocks):
+            raise ValueError(f"{len(video_hidden)} video hidden states for {len(self.blocks)} action blocks: "
+                             "the decoder needs one action block per video block")
         return [block.cross_attn.project_context(h) for block, h in zip(self.blocks, video_hidden)]
 
     def force_offsets(self, wrench_window):
@@ -131,7 +132,8 @@ class ActionDiT(nn.Module):
         c = self.config
         z = actions
         if c.predict_wrench:
-            assert future_wrench is not None, "predict_wrench needs the future wrench chunk"
+            if future_wrench is None:
+                raise ValueError("predict_wrench needs the future wrench chunk")
             z = torch.cat([actions, future_wrench], dim=-1)             # Z = [A, W], [B, T, A+6]
         B = z.shape[0]
         if alpha is None:
@@ -149,14 +151,15 @@ class ActionDiT(nn.Module):
         return out
 
     @torch.no_grad()
-    def sample(self, video_hidden, proprio, wrench_window=None, steps=10, generator=None):
+    def sample(self, video_hidden, proprio, wrench_window=None, steps=10, generator=None, noise=None):
         """Action chunk [B, T, A] and predicted wrench chunk [B, T, 6] (None without "Pre").
-        The video context and force offsets are computed once and reused at every flow step."""
+        The video context and force offsets are computed once and reused at every flow step.
+        `noise` [B, T, z_dim] fixes the starting point (else drawn from `generator`)."""
         c = self.config
         context_kv = self.encode_context(video_hidden)
         offsets = self.force_offsets(wrench_window)
         velocity = lambda z, a: self.velocity(z, a, context_kv, proprio, offsets)  # noqa: E731
         shape = (proprio.shape[0], c.chunk_len, c.z_dim)
-        z = euler_sample(velocity, shape, steps, generator, proprio.device, proprio.dtype)
+        z = euler_sample(velocity, shape, steps, generator, proprio.device, proprio.dtype, noise=noise)
         wrench = z[..., c.action_dim:] if c.predict_wrench else None
         return z[..., :c.action_dim], wrench

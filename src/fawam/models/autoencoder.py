@@ -103,8 +103,8 @@ class ConvAutoencoder(ImageBackbone):
                 nn.init.zeros_(m.block[-1].bias)
 
     def latent_shape(self, height, width):
-        assert height % self.downsample == 0 and width % self.downsample == 0, (
-            f"image {height}x{width} not divisible by the {self.downsample}x downsampling")
+        if height % self.downsample or width % self.downsample:
+            raise ValueError(f"image {height}x{width} not divisible by the {self.downsample}x downsampling")
         return (self.config.latent_channels, height // self.downsample, width // self.downsample)
 
     def encode(self, images):                                           # [B, 3, H, W] -> [B, C, h, w]

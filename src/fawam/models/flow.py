@@ -39,7 +39,10 @@ def flow_loss(pred_v, target, mask=None):
 
     The paper writes E||v - (x1 - eps)||_2^2; we average over elements instead of summing, which
     only rescales the loss. `mask` (broadcastable to pred_v, 1 = valid) drops padded steps, e.g.
-    action-chunk steps past an episode's end; the mean is over valid elements only.
+    action-chunk steps past an episode's end. With a mask each sample's error is averaged over
+    its own valid elements and the samples are then averaged with equal weight: a batch mean of
+    per-sample means does not depend on how a global batch is split over processes, so DDP's
+    gradient average equals the single-process gradient (a pooled mean over valid elements would not).
     """
     err = (pred_v - target).pow(2)
     if mask is None:
@@ -48,7 +51,9 @@ def flow_loss(pred_v, target, mask=None):
     while mask.dim() < err.dim():
         mask = mask.unsqueeze(-1)
     mask = mask.expand_as(err)
-    return (err * mask).sum() / mask.sum().clamp_min(1.0)
+    dims = tuple(range(1, err.dim()))
+    per_sample = (err * mask).sum(dims) / mask.sum(dims).clamp_min(1.0)   # [B]
+    return per_sample.mean()
 
 
 @torch.no_grad()

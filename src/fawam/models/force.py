@@ -35,5 +35,7 @@ class ForceEncoder(nn.Module):
         init_linears_(self)
 
     def forward(self, wrench_window):                       # [B, H_f, 6] -> c_t [B, out_dim]
-        assert wrench_window.shape[1:] == (self.config.window, self.config.wrench_dim), wrench_window.shape
+        expected = (self.config.window, self.config.wrench_dim)
+        if tuple(wrench_window.shape[1:]) != expected:
+            raise ValueError(f"wrench window of shape {tuple(wrench_window.shape)}, expected [B, {expected[0]}, {expected[1]}]")
         return self.net(wrench_window)

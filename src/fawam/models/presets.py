@@ -25,12 +25,33 @@ class ModelPreset:
 
     def __post_init__(self):
         # The three stages must fit together; fail at construction, not deep inside a forward.
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError, naming the fields, when the three stages do not fit together."""
         ds = 2 ** len(self.autoencoder.channels)
-        latent_hw = (self.image_hw[0] // ds, self.image_hw[1] // ds)
-        assert tuple(self.video.latent_hw) == latent_hw, (self.video.latent_hw, latent_hw)
-        assert self.video.latent_channels == self.autoencoder.latent_channels
-        assert self.action.depth == self.video.depth, "one action block per video block (GE-Act)"
-        assert self.action.video_dim == self.video.hidden_dim
+        h, w = self.image_hw
+        if h % ds or w % ds:
+            raise ValueError(f"image_hw {self.image_hw} is not divisible by the autoencoder's {ds}x downsampling "
+                             f"({len(self.autoencoder.channels)} stages)")
+        latent_hw = (h // ds, w // ds)
+        if tuple(self.video.latent_hw) != latent_hw:
+            raise ValueError(f"video.latent_hw {tuple(self.video.latent_hw)} != {latent_hw}, the autoencoder's "
+                             f"latent size for image_hw {self.image_hw}")
+        if self.video.latent_channels != self.autoencoder.latent_channels:
+            raise ValueError(f"video.latent_channels {self.video.latent_channels} != autoencoder.latent_channels "
+                             f"{self.autoencoder.latent_channels}")
+        if self.action.depth != self.video.depth:
+            raise ValueError(f"action.depth {self.action.depth} != video.depth {self.video.depth}: the decoder "
+                             "needs one action block per video block (GE-Act)")
+        if self.action.video_dim != self.video.hidden_dim:
+            raise ValueError(f"action.video_dim {self.action.video_dim} != video.hidden_dim {self.video.hidden_dim}")
+        for name, dim, heads in (("video", self.video.hidden_dim, self.video.num_heads),
+                                 ("action", self.action.hidden_dim, self.action.num_heads)):
+            if dim % heads:
+                raise ValueError(f"{name}.hidden_dim {dim} is not divisible by {name}.num_heads {heads}")
+        if self.action.force.window < 1 or self.action.chunk_len < 1:
+            raise ValueError("action.force.window and action.chunk_len must be >= 1")
 
     def to_dict(self):
         return dataclasses.asdict(self)
@@ -60,7 +81,11 @@ def _small():
     return ModelPreset(
         image_hw=(96, 128),
         autoencoder=AutoencoderConfig(latent_channels=8, channels=(16, 32, 64)),  # ~30 img/s train, 1 thread
-        video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=2,
+        # Patch 4 (12 tokens per frame, 144 per sample): measured 37 training samples/s at one
+        # thread against 8 with patch 2 (576 tokens), on the shared 2-core machine; the world
+        # model gets 4.5x the samples within the 45 min budget, and the decoder's cross-attention
+        # over 144 tokens is cheaper at inference too.
+        video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=4,
                              hidden_dim=192, depth=6, num_heads=3),
         # The decoder is narrower than the video model (as GE-Act's is): its 10 flow steps per
         # chunk cost as much as the one video forward at this width (bench_models.py).

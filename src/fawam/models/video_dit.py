@@ -44,7 +44,8 @@ class VideoDiT(nn.Module):
         super().__init__()
         self.config = c = config
         h, w = c.latent_hw
-        assert h % c.patch_size == 0 and w % c.patch_size == 0, "latent not divisible by the patch size"
+        if h % c.patch_size or w % c.patch_size:
+            raise ValueError(f"latent_hw {c.latent_hw} not divisible by patch_size {c.patch_size}")
         self.grid = (h // c.patch_size, w // c.patch_size)
         self.num_patches = self.grid[0] * self.grid[1]                  # P tokens per frame
         self.num_frames = c.memory_frames + c.future_frames             # F
@@ -119,7 +120,9 @@ class VideoDiT(nn.Module):
         c = self.config
         B, V, H = x_noisy.shape[:3]
         K, P, D = memory.shape[2], self.num_patches, c.hidden_dim
-        assert (V, K, H) == (c.num_views, c.memory_frames, c.future_frames), (V, K, H)
+        if (V, K, H) != (c.num_views, c.memory_frames, c.future_frames):
+            raise ValueError(f"(views, memory, future) frames {(V, K, H)}, the model expects "
+                             f"{(c.num_views, c.memory_frames, c.future_frames)}")
         F = K + H
 
         frames = torch.cat([memory, x_noisy], dim=2)                    # [B, V, F, C, h, w]
@@ -179,9 +182,10 @@ class VideoDiT(nn.Module):
         return self.run_blocks(future_noisy, alpha, memory, task_id, instr_tokens)[2]  # no final layer
 
     @torch.no_grad()
-    def sample(self, memory, task_id, instr_tokens=None, steps=10, generator=None):
-        """Predict the future latents [B, V, H, C, h, w] by Euler integration from noise."""
+    def sample(self, memory, task_id, instr_tokens=None, steps=10, generator=None, noise=None):
+        """Predict the future latents [B, V, H, C, h, w] by Euler integration from noise
+        (`noise` [B, V, H, C, h, w] fixes the start; else drawn from `generator`)."""
         B, V, K, C, h, w = memory.shape
         shape = (B, V, self.config.future_frames, C, h, w)
         velocity = lambda x, a: self(x, a, memory, task_id, instr_tokens)  # noqa: E731
-        return euler_sample(velocity, shape, steps, generator, memory.device, memory.dtype)
+        return euler_sample(velocity, shape, steps, generator, memory.device, memory.dtype, noise=noise)

@@ -37,6 +37,7 @@ class EraseWhiteboardEnv(ContactTaskEnv):
                         "height_m": (-0.015, 0.015)}
     perturbation_time_range_s = (3.0, 8.0)
     force_band_n = (5.0, 16.0)
+    nominal_force_n = 10.0     # what the expert presses with; the simulated operator's target
     jam_force_n = 25.0
     jam_time_s = 0.25
     min_speed_m_s = 0.01
@@ -145,6 +146,12 @@ class EraseWhiteboardEnv(ContactTaskEnv):
         return {"center": BOARD_CENTER.copy(), "inclination_rad": float(self.board_theta),
                 "height_m": float(self.board_height)}
 
+    def contact_gap(self) -> tuple[float, np.ndarray]:
+        """Privileged, for the simulated operator: (signed distance of the eraser face from the true
+        board plane along its normal, < 0 pressed in; that outward normal, world)."""
+        origin, R = self.board_frame()
+        return float((self.tool_point_world([0.0, 0.0, -TOOL_LEN_M]) - origin) @ R[:, 2]), R[:, 2].copy()
+
 
 class EraseWhiteboardExpert(Expert):
     """Strokes lanes across the ink region on the (estimated) board plane, pressing 10 N."""
@@ -178,6 +185,13 @@ class EraseWhiteboardExpert(Expert):
     def _surface(self):
         g = self.geo
         return g["center"] + np.array([0.0, 0.0, g["height_m"]]), rot_y(g["inclination_rad"])
+
+    def planned_force_world(self) -> np.ndarray:
+        """The force the plan expects from the board on the tool (world): F_des along the estimated
+        normal, scaled by how far the planned depth has reached the nominal press depth."""
+        if self.phase == "approach":
+            return np.zeros(3)
+        return self.force_des_n * float(np.clip(self.depth_m / self.press.nominal_m, 0.0, 1.0)) * self._surface()[1][:, 2]
 
     def act(self, obs):
         env = self.env

@@ -51,6 +51,7 @@ class PeelCucumberEnv(ContactTaskEnv):
     variation_ranges = {"height_m": (-0.025, 0.025)}
     perturbation_time_range_s = (2.5, 5.0)
     force_band_n = (4.5, 11.5)
+    nominal_force_n = 8.0      # what the expert presses with; the simulated operator's target
     jam_force_n = 15.0
     jam_time_s = 0.25
     min_speed_m_s = 0.01
@@ -155,6 +156,12 @@ class PeelCucumberEnv(ContactTaskEnv):
         top = TABLE_TOP + np.array([0.0, 0.0, self.table_height + 2 * CUKE_RADIUS_M])
         return {"top_center": top, "height_m": float(self.table_height), "radius_m": CUKE_RADIUS_M}
 
+    def contact_gap(self) -> tuple[float, np.ndarray]:
+        """Privileged, for the simulated operator: (height of the blade edge above the true top line
+        of the cucumber, < 0 pressed in; the outward normal there, world +z)."""
+        top_z = TABLE_TOP[2] + self.table_height + 2 * CUKE_RADIUS_M
+        return float(self.tool_point_world([0.0, 0.0, -TOOL_LEN_M])[2] - top_z), np.array([0.0, 0.0, 1.0])
+
 
 class PeelCucumberExpert(Expert):
     """Strokes the blade back and forth along the cucumber's top line, pressing 8 N."""
@@ -184,6 +191,12 @@ class PeelCucumberExpert(Expert):
         self.x = self.stroke_x[0]
         self.direction = 1.0
         self.settle_t = 0.0
+
+    def planned_force_world(self) -> np.ndarray:
+        """The force the plan expects from the cucumber on the blade (world, along the estimated +z)."""
+        if self.phase == "approach":
+            return np.zeros(3)
+        return np.array([0.0, 0.0, self.force_des_n * float(np.clip(self.depth_m / self.press.nominal_m, 0.0, 1.0))])
 
     def act(self, obs):
         dt = self.env.dt_s

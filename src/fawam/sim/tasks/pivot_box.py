@@ -234,6 +234,40 @@ class PivotBoxEnv(ContactTaskEnv):
                 "box_angle_rad": self.box_angle(), "box_half": np.array(BOX_HALF),
                 "table_z_m": 0.0}
 
+    # ---- the simulated operator's contact reference (fawam.sim.operator) ------------------------
+    # The task's rules have no force band; the operator's follows the expert's plan: push 14 N
+    # (sliding needs ~9 N, pivoting ~15 N, 17 N jams), ease to 6 N past 40 degrees, and want no
+    # push at all past 60 degrees, where the box must drop over on its own.
+    @property
+    def force_band_n(self) -> tuple[float, float]:
+        a = self.box_angle()
+        return (5.0, 16.5) if a < np.deg2rad(40.0) else ((2.0, 12.0) if a < np.deg2rad(60.0) else (0.0, 12.0))
+
+    @property
+    def nominal_force_n(self) -> float:
+        a = self.box_angle()
+        return 14.0 if a < np.deg2rad(40.0) else (6.0 if a < np.deg2rad(60.0) else 0.0)
+
+    def contact_gap(self) -> tuple[float, np.ndarray]:
+        """Privileged: (distance of the finger from the box's pushed end face along its outward
+        normal, < 0 pressed in; that normal, world)."""
+        R = self.box_rotation()
+        face = self.data.xpos[self._box_body] + R[:, 0] * BOX_HALF[0]
+        finger = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
+        return float((finger - face) @ R[:, 0] - FINGER_RADIUS_M), R[:, 0].copy()
+
+    def contact_place_error(self) -> tuple[float, np.ndarray]:
+        """Privileged: (how far the finger sits above the planned push height on the end face, m;
+        the face's upward direction, world). Pushing 4.5 mm too high slides over the top corner,
+        7.5 mm too low jams; once the box turns (past 20 degrees) the finger rolls along the face
+        by itself and the place no longer matters (0)."""
+        R = self.box_rotation()
+        finger = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
+        if self.box_angle() >= np.deg2rad(20.0):
+            return 0.0, R[:, 2].copy()
+        h = (finger - self.data.xpos[self._box_body]) @ R[:, 2]
+        return float(h - (PivotBoxExpert.contact_height_m - BOX_HALF[2])), R[:, 2].copy()
+
 
 class PivotBoxExpert(Expert):
     """Pushes the box's end face to the stop, then follows its arc about the pivot edge.
@@ -310,6 +344,15 @@ class PivotBoxExpert(Expert):
         lim = speed * self.env.dt_s
         self.target = goal.copy() if n <= lim else self.target + step * (lim / n)
         return n <= lim
+
+    def planned_force_world(self) -> np.ndarray:
+        """The force the plan expects from the box on the finger (world, along the planned end-face
+        normal), scaled by how far the planned depth has reached the nominal push depth."""
+        if self.phase not in ("push", "pivot"):
+            return np.zeros(3)
+        force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
+        scale = float(np.clip(self.depth * self.stiffness_n_per_m / force_des, 0.0, 1.0))
+        return force_des * scale * np.array([np.cos(self.theta), 0.0, np.sin(self.theta)])
 
     def act(self, obs):
         env, dt, fb = self.env, self.env.dt_s, self.cfg.force_feedback

@@ -70,6 +70,7 @@ class WipeVaseEnv(ContactTaskEnv):
     variation_ranges = {"inclination_rad": (np.deg2rad(-12.0), np.deg2rad(12.0))}
     perturbation_time_range_s = (4.0, 9.0)
     force_band_n = (4.0, 14.0)
+    nominal_force_n = 9.0      # what the expert presses with; the simulated operator's target
     jam_force_n = 20.0
     jam_time_s = 0.25
     min_speed_m_s = 0.01
@@ -195,6 +196,16 @@ class WipeVaseEnv(ContactTaskEnv):
         center, _ = self.vase_frame()
         return {"center": center, "inclination_rad": float(self.vase_theta), "radius_m": VASE_RADIUS_M}
 
+    def contact_gap(self) -> tuple[float, np.ndarray]:
+        """Privileged, for the simulated operator: (distance of the sponge face centre from the true
+        vase surface, < 0 pressed in; the outward surface normal nearest it, world)."""
+        d = self.data
+        face = d.geom_xpos[self._sponge_geom] - d.geom_xmat[self._sponge_geom, 2::3] * SPONGE_HALF[2]
+        q = self._vase_R.T @ (face - self._vase_center)
+        rho = float(np.hypot(q[1], q[2]))
+        radial = np.array([0.0, q[1], q[2]]) / rho if rho > 1e-9 else np.array([0.0, 0.0, 1.0])
+        return rho - VASE_RADIUS_M, self._vase_R @ radial
+
 
 class WipeVaseExpert(Expert):
     """Wipes three lanes along the vase axis (the top line and 22 degrees either side of it),
@@ -257,6 +268,14 @@ class WipeVaseExpert(Expert):
         normal = R @ n_local
         wrist = point + normal * (TOOL_LEN_M - depth)
         return np.concatenate([wrist, mat_to_euler_xyz(R @ rot_x(-phi))]), normal
+
+    def planned_force_world(self) -> np.ndarray:
+        """The force the plan expects from the vase on the sponge (world, along the estimated normal)."""
+        if self.phase == "approach":
+            return np.zeros(3)
+        x, phi = self._surface_point()
+        scale = float(np.clip(self.depth_m / self.press.nominal_m, 0.0, 1.0))
+        return self.force_des_n * scale * self._wrist_pose(x, phi, 0.0)[1]
 
     def act(self, obs):
         dt = self.env.dt_s

@@ -1,0 +1,71 @@
+"""What the simulated intervention operator achieves: the scripted chunk policy alone vs the same
+policy with the operator in the loop, seed for seed (issue 4: the operator must turn the base
+policy's failures into successes more often than not). Also the share of frames it corrects and
+its reaction delays.
+
+    python benchmarks/bench_operator.py --episodes 10                       # seeds 500000..500009
+    python benchmarks/bench_operator.py --episodes 10 --first-seed 600000 --perturbation
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import time
+
+import numpy as np
+
+from fawam.collect_interventions import INTERVENTION_FIRST_SEED, make_policy, run_chunk_episode
+from fawam.sim import TASK_NAMES, make_env
+from fawam.sim.operator import InterventionOperator, operator_seed
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", default="scripted:noisy")
+    p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES)
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--first-seed", type=int, default=INTERVENTION_FIRST_SEED)
+    p.add_argument("--perturbation", action="store_true")
+    p.add_argument("--json", help="write per-episode records here")
+    args = p.parse_args()
+    seeds = list(range(args.first_seed, args.first_seed + args.episodes))
+    out = {"args": vars(args), "seeds": seeds, "results": {}}
+    total = collections.Counter()
+    for task in args.tasks:
+        env = make_env(task, render=False, perturbation=args.perturbation)
+        t0 = time.perf_counter()
+        recs = []
+        for seed in seeds:
+            base = run_chunk_episode(env, make_policy(args.policy, env, seed), seed)
+            op = InterventionOperator(env, seed=operator_seed(seed))
+            gates = []
+            w = run_chunk_episode(env, make_policy(args.policy, env, seed), seed, operator=op,
+                                  on_step=lambda o, a, i, **s: gates.append(s["gate"]) if o is not None else None)
+            recs.append({"seed": seed, "base": base["success"], "base_failure": base["failure_reason"],
+                         "operator": w["success"], "operator_failure": w["failure_reason"],
+                         "interventions": len(op.interventions), "corrected_fraction": float(np.mean(gates)),
+                         "delays_s": [iv["delay_s"] for iv in op.interventions],
+                         "kinds": [iv["kind"] for iv in op.interventions]})
+        fails = [r for r in recs if not r["base"]]
+        conv = sum(r["operator"] for r in fails)
+        broke = sum(r["base"] and not r["operator"] for r in recs)
+        total.update(failures=len(fails), converted=conv, broke=broke)
+        delays = [d for r in recs for d in r["delays_s"]]
+        print(f"{task:17s} base {sum(r['base'] for r in recs)}/{len(recs)}, with the operator "
+              f"{sum(r['operator'] for r in recs)}/{len(recs)}: base failures turned into successes {conv}/{len(fails)}, "
+              f"base successes lost {broke}; frames corrected {np.mean([r['corrected_fraction'] for r in recs]):.0%}; "
+              f"reaction delay {np.min(delays) if delays else 0:.3f}-{np.max(delays) if delays else 0:.3f} s; "
+              f"operator failures {dict(collections.Counter(r['operator_failure'] for r in recs if not r['operator']))} "
+              f"[{time.perf_counter() - t0:.0f} s]", flush=True)
+        out["results"][task] = recs
+    print(f"all tasks: base failures turned into successes {total['converted']}/{total['failures']}, "
+          f"base successes lost {total['broke']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

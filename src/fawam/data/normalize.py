@@ -1,0 +1,131 @@
+"""Normalisation statistics, kept outside the networks and saved beside every checkpoint (SPEC 4).
+
+Per named quantity and per dimension: mean, std, q01, q99 and the sample count. The networks see
+(x - mean) / std (`mode = "mean_std"`, default: flow matching's noise is N(0, I), so unit-variance
+targets); `mode = "quantile"` maps [q01, q99] to [-1, 1] instead (robust to outliers such as
+impact spikes). Both sets are always stored, so the mode can change without recomputing.
+
+A dimension whose std (or q99 - q01) is below `min_scale` is constant in the data (e.g. a
+rotation the expert never uses); it is centred but not scaled, so float noise is not blown up.
+
+Names used by the project: `action` (in the chosen representation), `proprio`, `wrench` (the
+filtered wrench: the history window and the future chunk share it, so predicting "no change" is
+the same number in both), `latent` (per latent channel, after stage 0).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+STATS_FILE = "normalizer.json"
+MODES = ("mean_std", "quantile")
+
+
+@dataclass
+class Stats:
+    mean: np.ndarray
+    std: np.ndarray
+    q01: np.ndarray
+    q99: np.ndarray
+    count: int
+
+    @classmethod
+    def of(cls, x: np.ndarray) -> "Stats":
+        """Per-dimension statistics of x [..., D] over all leading axes."""
+        x = np.asarray(x, dtype=np.float64)
+        x = x.reshape(-1, x.shape[-1])
+        if x.shape[0] == 0:
+            raise ValueError("cannot compute statistics of an empty array")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("statistics input contains NaN or inf")
+        q01, q99 = np.quantile(x, [0.01, 0.99], axis=0)
+        return cls(mean=x.mean(0), std=x.std(0), q01=q01, q99=q99, count=int(x.shape[0]))
+
+    def to_dict(self) -> dict:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist(), "q01": self.q01.tolist(),
+                "q99": self.q99.tolist(), "count": self.count}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Stats":
+        return cls(**{k: np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "q01", "q99")},
+                   count=int(d["count"]))
+
+
+class Normalizer:
+    def __init__(self, stats: dict[str, Stats] | None = None, mode: str = "mean_std", min_scale: float = 1e-6):
+        if mode not in MODES:
+            raise ValueError(f"normaliser mode {mode!r} not in {MODES}")
+        self.stats: dict[str, Stats] = dict(stats or {})
+        self.mode = mode
+        self.min_scale = float(min_scale)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.stats
+
+    def names(self) -> list[str]:
+        return sorted(self.stats)
+
+    def add(self, name: str, stats: Stats) -> None:
+        self.stats[name] = stats
+
+    def _get(self, name):
+        if name not in self.stats:
+            raise KeyError(f"no normalisation statistics for {name!r}; have {self.names()}")
+        return self.stats[name]
+
+    def center_scale(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(center, scale) so that normalised = (x - center) / scale."""
+        s = self._get(name)
+        if self.mode == "mean_std":
+            center, scale = s.mean, s.std
+        else:
+            center, scale = (s.q99 + s.q01) / 2, (s.q99 - s.q01) / 2
+        return center, np.where(scale > self.min_scale, scale, 1.0)
+
+    def normalize(self, name: str, x):
+        """x [..., D] (numpy or torch) -> normalised, same type; D must match the statistics."""
+        center, scale = self.center_scale(name)
+        return (x - _like(center, x)) / _like(scale, x)
+
+    def unnormalize(self, name: str, x):
+        center, scale = self.center_scale(name)
+        return x * _like(scale, x) + _like(center, x)
+
+    # ---- persistence --------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {"format": "fawam-normalizer", "version": 1, "mode": self.mode, "min_scale": self.min_scale,
+                "stats": {k: v.to_dict() for k, v in sorted(self.stats.items())}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Normalizer":
+        if d.get("format") != "fawam-normalizer":
+            raise ValueError("not a fawam normaliser file (missing format: fawam-normalizer)")
+        return cls({k: Stats.from_dict(v) for k, v in d["stats"].items()}, d["mode"], d["min_scale"])
+
+    def save(self, directory) -> Path:
+        path = Path(directory) / STATS_FILE
+        path.write_text(json.dumps(self.to_dict(), indent=1))
+        return path
+
+    @classmethod
+    def load(cls, directory) -> "Normalizer":
+        path = Path(directory) / STATS_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no normalisation statistics beside the checkpoint")
+        return cls.from_dict(json.loads(path.read_text()))
+
+
+def _like(a: np.ndarray, x):
+    """a as the same array type, dtype and device as x (numpy or torch) for broadcasting."""
+    if isinstance(x, np.ndarray):
+        return a.astype(x.dtype if x.dtype.kind == "f" else np.float64)
+    import torch
+
+    if isinstance(x, torch.Tensor):
+        return torch.as_tensor(a, dtype=x.dtype, device=x.device)
+    return a

@@ -1,0 +1,208 @@
+"""FAWAM's policy: image autoencoder + video world model + force-envisioned action decoder, with
+normalisation outside the networks (LeRobot's split; SPEC 4-5).
+
+    policy = FawamPolicy.from_pretrained("runs/small/action/final")
+    policy.reset()                                    # new episode: clears the K-frame memory
+    actions, wrench = policy.predict_chunk(obs)       # [T, 6] target wrist poses, [T, 6] N / N m
+
+`obs` is the env's observation: images {wrist, front, top: [H, W, 3] uint8}, wrench [60, 6]
+(filtered, tared), proprio [12], instruction (str). One call = one chunk (1 Hz at T = 30): the
+current images are encoded once, pushed into the memory of the last K calls (at the start of an
+episode the first frame fills it, as windows clamp at frame 0 in training), the video model runs
+once with its future frames at noise (alpha = 0; GE-Act's features) and the decoder integrates
+`action_steps` Euler steps reusing those hidden states. Call it once per executed chunk: the
+memory frames were spaced one chunk apart in training (WindowConfig.memory_stride).
+
+Outputs are in physical units: the action chunk as absolute target poses (the decoder's delta
+representation is added back to the current pose), the wrench chunk as the filtered sensor
+wrench predicted at each action's end; `wrench` is None for a decoder trained without "Pre".
+Sampling is seeded (`reset(seed)`): the same checkpoint, seed and observations give the same chunk.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fawam.data.instruction import tokenize_instruction
+from fawam.data.normalize import Normalizer
+from fawam.data.windows import WindowConfig, from_representation
+from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
+from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
+
+OBS_KEYS = ("images", "wrench", "proprio", "instruction")
+PROPRIO_DIM = 12
+
+
+def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
+    """The data windows must match the model sizes; raise ValueError naming the fields."""
+    preset.validate()
+    windows.validate()
+    pairs = [("chunk_len", windows.chunk_len, "action.chunk_len", preset.action.chunk_len),
+             ("memory_frames", windows.memory_frames, "video.memory_frames", preset.video.memory_frames),
+             ("future_frames", windows.future_frames, "video.future_frames", preset.video.future_frames),
+             ("wrench_window", windows.wrench_window, "action.force.window", preset.action.force.window),
+             ("len(cameras)", len(windows.cameras), "video.num_views", preset.video.num_views),
+             ("len(tasks)", len(windows.tasks), "video.num_tasks", preset.video.num_tasks)]
+    for wname, wv, mname, mv in pairs:
+        if wv != mv:
+            raise ValueError(f"windows.{wname} = {wv} but model {mname} = {mv}")
+    if preset.action.proprio_dim != PROPRIO_DIM or preset.action.action_dim != 6:
+        raise ValueError(f"the action decoder must take proprio [{PROPRIO_DIM}] and output 6-D actions, "
+                         f"got proprio_dim {preset.action.proprio_dim}, action_dim {preset.action.action_dim}")
+
+
+def build_models(preset: ModelPreset) -> dict[str, torch.nn.Module]:
+    return {"autoencoder": ConvAutoencoder(preset.autoencoder), "video": VideoDiT(preset.video),
+            "action": ActionDiT(preset.action)}
+
+
+def normalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
+    """Per-channel latent standardisation (channel axis of [..., C, h, w])."""
+    return _move(normalizer.normalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
+
+
+def unnormalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
+    return _move(normalizer.unnormalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
+
+
+def _move(x, src, dst):
+    return torch.movedim(x, src, dst) if isinstance(x, torch.Tensor) else np.moveaxis(x, src, dst)
+
+
+class FawamPolicy:
+    def __init__(self, preset: ModelPreset, windows: WindowConfig, normalizer: Normalizer,
+                 instructions: dict[str, str], models: dict[str, torch.nn.Module], action_steps: int = 10,
+                 seed: int = 0, device: str | torch.device = "cpu"):
+        check_compatible(preset, windows)
+        for name in ("latent", "action", "proprio", "wrench"):
+            if name not in normalizer:
+                raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
+        self.preset, self.windows, self.normalizer = preset, windows, normalizer
+        self.instructions = dict(instructions)
+        self._task_of = {v: k for k, v in self.instructions.items()}
+        self.device = torch.device(device)
+        self.autoencoder = models["autoencoder"].to(self.device).eval()
+        self.video = models["video"].to(self.device).eval()
+        self.action = models["action"].to(self.device).eval()
+        self.action_steps = int(action_steps)
+        self.seed = int(seed)
+        self.reset()
+
+    # ---- loading ---------------------------------------------------------------------------------
+
+    @classmethod
+    def from_pretrained(cls, directory, device="cpu", seed: int = 0, action_steps: int | None = None) -> "FawamPolicy":
+        directory = Path(directory)
+        config = read_config(directory)
+        if config.get("stage") != "action":
+            raise CheckpointMismatchError(
+                f"{directory} is a {config.get('stage')!r}-stage checkpoint; a policy needs the action stage's "
+                "(it holds the autoencoder, the video model and the action decoder)")
+        try:
+            preset = ModelPreset.from_dict(config["model"])
+            windows = WindowConfig.from_dict(config["windows"])
+            check_compatible(preset, windows)
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointMismatchError(f"{directory}/config.json does not describe a valid policy: {e}") from e
+        normalizer = read_normalizer(directory)
+        if normalizer is None:
+            raise FileNotFoundError(f"{directory} has no normalizer.json beside the weights")
+        models = build_models(preset)
+        load_modules(directory, models)            # all or nothing
+        steps = action_steps or config.get("sampling", {}).get("action_steps", 10)
+        return cls(preset, windows, normalizer, config.get("instructions", {}), models, steps, seed, device)
+
+    # ---- episode state -------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: forget the memory frames and re-seed the sampler."""
+        if seed is not None:
+            self.seed = int(seed)
+        self._memory: deque = deque(maxlen=self.windows.memory_frames)
+        self._generator = torch.Generator(device="cpu").manual_seed(self.seed)
+
+    # ---- input checks --------------------------------------------------------------------------
+
+    def _array(self, value, key: str, shape: tuple) -> np.ndarray:
+        arr = np.asarray(value)
+        if arr.dtype == object or arr.dtype.kind not in "biuf":
+            raise ValueError(f"obs[{key}] must be a numeric array, got dtype {arr.dtype}")
+        if tuple(arr.shape) != tuple(shape):
+            raise ValueError(f"obs[{key}] has shape {tuple(arr.shape)}, expected {tuple(shape)}")
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise ValueError(f"obs[{key}] contains NaN or inf")
+        return arr
+
+    def check_observation(self, obs) -> dict:
+        """Validate an observation; return the arrays. Errors name the offending key."""
+        if not isinstance(obs, Mapping):
+            raise ValueError(f"the observation must be a dict with keys {list(OBS_KEYS)}, got {type(obs).__name__}")
+        missing = [k for k in OBS_KEYS if k not in obs]
+        if missing:
+            raise ValueError(f"the observation is missing key(s) {missing} (needs {list(OBS_KEYS)})")
+        images = obs["images"]
+        if not isinstance(images, Mapping):
+            raise ValueError(f"obs['images'] must be a dict camera -> [H, W, 3] image, got {type(images).__name__}")
+        cams = [c for c in self.windows.cameras if c not in images]
+        if cams:
+            raise ValueError(f"obs['images'] is missing camera(s) {cams} (needs {list(self.windows.cameras)})")
+        H, W = self.preset.image_hw
+        out = {"images": {}}
+        for c in self.windows.cameras:
+            img = self._array(images[c], f"'images'][{c!r}", (H, W, 3))
+            if img.dtype.kind == "f" and (img.min() < 0 or img.max() > 1):
+                raise ValueError(f"obs['images'][{c!r}] is float outside [0, 1] (give uint8 or [0, 1] floats)")
+            out["images"][c] = img
+        out["wrench"] = self._array(obs["wrench"], "'wrench'", (self.windows.wrench_window, 6))
+        out["proprio"] = self._array(obs["proprio"], "'proprio'", (PROPRIO_DIM,))
+        instr = obs["instruction"]
+        if not isinstance(instr, str) or not instr.strip():
+            raise ValueError(f"obs['instruction'] must be a non-empty string, got {instr!r}")
+        task = obs.get("task") or self._task_of.get(instr)
+        if task is None or task not in self.windows.tasks:
+            raise ValueError(f"obs['instruction'] {instr!r} is not one this policy was trained on "
+                             f"({sorted(self._task_of)}); pass obs['task'] to name the task")
+        out["instruction"], out["task"] = instr, task
+        return out
+
+    # ---- inference -----------------------------------------------------------------------------
+
+    @torch.inference_mode()
+    def encode_images(self, images: dict) -> torch.Tensor:
+        """{camera: [H, W, 3]} -> normalised latents [V, C, h, w] in the cameras' order."""
+        x = torch.stack([torch.as_tensor(np.ascontiguousarray(images[c])) for c in self.windows.cameras])
+        x = x.permute(0, 3, 1, 2).to(self.device)                      # [V, 3, H, W]
+        return normalize_latents(self.normalizer, self.autoencoder.encode(x))
+
+    @torch.inference_mode()
+    def predict_chunk(self, obs) -> tuple[np.ndarray, np.ndarray | None]:
+        o = self.check_observation(obs)
+        n = self.normalizer
+        self._memory.append(self.encode_images(o["images"]))
+        frames = list(self._memory)
+        frames = [frames[0]] * (self.windows.memory_frames - len(frames)) + frames   # episode start: repeat frame 0
+        memory = torch.stack(frames, dim=1)[None]                      # [1, V, K, C, h, w]
+        task_id = torch.tensor([self.windows.tasks.index(o["task"])], device=self.device)
+        instr = torch.as_tensor(tokenize_instruction(o["instruction"], self.preset.video.vocab_size,
+                                                     self.windows.instruction_len))[None].to(self.device)
+        V, K, C, h, w = memory.shape[1:]
+        g = self._generator
+        future_noise = torch.randn((1, V, self.windows.future_frames, C, h, w), generator=g).to(self.device)
+        hidden = self.video.hidden_states(memory, task_id, instr, future_noisy=future_noise,
+                                          alpha=torch.zeros(1, device=self.device))
+        wrench = torch.as_tensor(n.normalize("wrench", o["wrench"].astype(np.float64)), dtype=torch.float32)[None]
+        proprio = torch.as_tensor(n.normalize("proprio", o["proprio"].astype(np.float64)), dtype=torch.float32)[None]
+        cfg = self.preset.action
+        noise = torch.randn((1, cfg.chunk_len, cfg.z_dim), generator=g).to(self.device)
+        actions, wrench_pred = self.action.sample(hidden, proprio.to(self.device), wrench.to(self.device),
+                                                  steps=self.action_steps, noise=noise)
+        actions = n.unnormalize("action", actions[0].double().cpu().numpy())
+        actions = from_representation(actions, o["proprio"][:6], self.windows.action_repr)
+        if wrench_pred is not None:
+            wrench_pred = n.unnormalize("wrench", wrench_pred[0].double().cpu().numpy())
+        return actions, wrench_pred

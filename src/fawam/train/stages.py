@@ -1,0 +1,303 @@
+"""The three stages as configurations of one trainer (SPEC 2, 5; paper, Method: two-stage training).
+
+    ae      stage 0: the conv autoencoder on frames of all views; afterwards every episode's
+            latents are cached to <out>/latents/<autoencoder weights id>/ (fawam.data.latents)
+    video   stage 1: the latent video DiT, Eq. L_stage1 over the future frames; memory frames
+            enter clean at flow time "data" and outside the loss (fawam.models.video_dit)
+    action  stage 2: the video DiT frozen (no grad, eval mode, not in the optimiser); the
+            force-envisioned decoder trained with L_action + lambda_F L_force on the video
+            model's per-block hidden states (future frames at noise, as at inference)
+
+A stage gives the trainer: the module to optimise (`train_module`, whose forward returns the
+loss dict, so DDP sees a forward), the module saved under its prefix, the frozen modules saved
+beside it, the train and held-out windows, and the normaliser. Each stage's checkpoint holds
+every earlier stage's weights, so <out>/action/final is a complete policy directory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from fawam.data.latents import LatentCache
+from fawam.data.normalize import Normalizer
+from fawam.data.windows import EpisodeRef, WindowConfig, select_episodes
+from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
+from fawam.policies.checkpoint import (load_modules, read_config, read_normalizer, require_same_config,
+                                       weights_id)
+from fawam.policies.fawam_policy import check_compatible
+from fawam.train.config import StageConfig, TrainPreset
+from fawam.train.data import (ImagePool, LatentWindows, latent_stats, per_sample_draws, window_stats)
+
+
+# ---- what the optimiser sees: forward(batch) -> losses ---------------------------------------------
+
+class AETrain(nn.Module):
+    def __init__(self, autoencoder: ConvAutoencoder):
+        super().__init__()
+        self.model = autoencoder
+
+    def forward(self, batch):
+        return {"loss": self.model.loss(batch["images"])}
+
+
+class VideoTrain(nn.Module):
+    def __init__(self, video: VideoDiT):
+        super().__init__()
+        self.model = video
+
+    def forward(self, batch):
+        m = self.model
+        future = batch["future"]
+        alpha, noise = per_sample_draws(batch["seeds"], ["alpha", tuple(future.shape[1:])], m.config.alpha_dist)
+        return {"loss": m.loss(batch["memory"], future, batch["task_id"], batch["instr"],
+                               alpha=alpha.to(future.device), noise=noise.to(future.device))}
+
+
+class ActionTrain(nn.Module):
+    """The decoder, with the frozen video model it reads (excluded from grads and the optimiser)."""
+
+    def __init__(self, action: ActionDiT, video: VideoDiT):
+        super().__init__()
+        self.model = action
+        self.video = video.requires_grad_(False).eval()
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        self.video.eval()                  # frozen: stays in eval mode whatever the trainer asks
+        return self
+
+    def forward(self, batch):
+        a, memory = self.model, batch["memory"]
+        B, V, K, C, h, w = memory.shape
+        fshape = (V, self.video.config.future_frames, C, h, w)
+        zshape = (a.config.chunk_len, a.config.z_dim)
+        v_noise, alpha, z_noise = per_sample_draws(batch["seeds"], [fshape, "alpha", zshape], a.config.alpha_dist)
+        dev = memory.device
+        with torch.no_grad():
+            hidden = self.video.hidden_states(memory, batch["task_id"], batch["instr"],
+                                              future_noisy=v_noise.to(dev), alpha=memory.new_zeros(B))
+        return a.loss(batch["actions"], hidden, batch["proprio"], batch["wrench_window"], batch["future_wrench"],
+                      mask=batch["mask"], alpha=alpha.to(dev), noise=z_noise.to(dev))
+
+
+# ---- the stage description the trainer consumes ---------------------------------------------------
+
+@dataclass
+class Stage:
+    name: str
+    config: dict                      # config.json of every checkpoint of the run (and run.json)
+    train_module: nn.Module
+    prefix: str                       # the trained module is saved as <prefix>.*
+    frozen: dict                      # prefix -> module saved beside it (earlier stages)
+    train_data: object
+    val_data: object | None
+    normalizer: Normalizer | None
+    cfg: StageConfig
+    loss_keys: tuple = ("loss",)
+    finish: Callable | None = None    # called with the trained module after the last step
+    info: dict = field(default_factory=dict)
+
+    @property
+    def trainable(self) -> nn.Module:
+        return self.train_module.model
+
+
+@dataclass
+class RunOptions:
+    """What a `fawam train` invocation asks for (CLI flags, or tests)."""
+
+    stage: str
+    preset: str
+    data: str
+    out: str
+    tasks: tuple | None = None
+    run_name: str | None = None       # directory under `out` (default: the stage name)
+    init: str | None = None           # the previous stage's checkpoint (default: <out>/<prev>/final)
+    use_force_obs: bool = True        # ablation "Obs"
+    predict_wrench: bool = True       # ablation "Pre"
+    action_repr: str | None = None    # override WindowConfig.action_repr
+    max_episodes_per_task: int | None = None
+    overrides: dict = field(default_factory=dict)   # StageConfig field -> value
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out) / (self.run_name or self.stage)
+
+
+def _git_commit():
+    from fawam.data.store import provenance
+
+    p = provenance()
+    return {"git_commit": p["git_commit"], "git_dirty": p["git_dirty"]}
+
+
+def resolve(opts: RunOptions):
+    """(model preset, windows, train preset, stage config) for the options."""
+    from fawam.presets import TRAIN_PRESETS, WINDOW_PRESETS, get_preset, model_preset
+
+    preset = model_preset(opts.preset)
+    windows = dataclasses.replace(get_preset(WINDOW_PRESETS, opts.preset))
+    if opts.action_repr:
+        windows = dataclasses.replace(windows, action_repr=opts.action_repr)
+    preset.action = dataclasses.replace(preset.action, use_force_obs=opts.use_force_obs,
+                                        predict_wrench=opts.predict_wrench)
+    check_compatible(preset, windows)
+    tp: TrainPreset = get_preset(TRAIN_PRESETS, opts.preset)
+    cfg = dataclasses.replace(tp.stage(opts.stage), **opts.overrides)
+    cfg.validate()
+    return preset, windows, tp, cfg
+
+
+def _episodes(opts, windows):
+    train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task)
+    held = select_episodes(opts.data, "heldout", windows, opts.tasks, opts.max_episodes_per_task)
+    if not train:
+        raise ValueError(f"no successful training episodes in {opts.data} (tasks {opts.tasks or 'all'})")
+    return train, held
+
+
+def _data_info(opts, train: list[EpisodeRef], held: list[EpisodeRef]) -> dict:
+    seeds = lambda refs: {t: sorted(r.seed for r in refs if r.task == t) for t in sorted({r.task for r in refs})}  # noqa: E731
+    return {"root": str(opts.data), "tasks": sorted({r.task for r in train}), "train_episodes": len(train),
+            "heldout_episodes": len(held), "train_seeds": seeds(train), "heldout_seeds": seeds(held)}
+
+
+def _instructions(refs: list[EpisodeRef]) -> dict:
+    out = {}
+    for r in refs:
+        out.setdefault(r.task, r.instruction)
+    return out
+
+
+def _base_config(opts, preset, windows, tp, cfg, train, held) -> dict:
+    return {"stage": opts.stage, "preset": opts.preset, "model": preset.to_dict(), "windows": windows.to_dict(),
+            "instructions": _instructions(train + held),
+            "sampling": {"action_steps": tp.action_steps, "video_steps": tp.video_steps},
+            "train": cfg.to_dict(), "data": _data_info(opts, train, held), "sources": {}, **_git_commit()}
+
+
+def encode_episode_fn(autoencoder: ConvAutoencoder, batch: int = 192):
+    """images {camera: [T, H, W, 3] uint8} -> latents float16 [T, V, C, h, w] (cameras in dict order)."""
+    autoencoder.eval()
+
+    @torch.inference_mode()
+    def encode(images: dict) -> np.ndarray:
+        x = torch.from_numpy(np.stack(list(images.values()), axis=1))   # [T, V, H, W, 3]
+        T, V = x.shape[:2]
+        flat = x.reshape(T * V, *x.shape[2:]).permute(0, 3, 1, 2)
+        out = torch.cat([autoencoder.encode(flat[i:i + batch]) for i in range(0, len(flat), batch)])
+        return out.reshape(T, V, *out.shape[1:]).to(torch.float16).numpy()
+
+    return encode
+
+
+def latent_cache(opts, windows, autoencoder) -> LatentCache:
+    return LatentCache(Path(opts.out) / "latents", weights_id(autoencoder.state_dict()), windows.cameras,
+                       windows.latent_stride)
+
+
+def _load_previous(opts, prev: str, preset: ModelPreset, windows: WindowConfig, modules: dict, compare: list):
+    """Load the previous stage's checkpoint into `modules`, refusing one of another configuration."""
+    path = Path(opts.init) if opts.init else Path(opts.out) / prev / "final"
+    if not path.is_dir():
+        raise FileNotFoundError(f"stage {opts.stage!r} needs the {prev!r} stage's checkpoint at {path}; "
+                                f"run `fawam train --stage {prev}` first (or pass --init)")
+    saved = read_config(path)
+    if saved.get("stage") != prev:
+        raise ValueError(f"{path} is a {saved.get('stage')!r}-stage checkpoint, stage {opts.stage!r} needs {prev!r}")
+    expected = {"model": preset.to_dict(), "windows": windows.to_dict()}
+    for section in compare:
+        top, _, sub = section.partition(".")
+        a = saved.get(top, {}).get(sub, {}) if sub else saved.get(top, {})
+        b = expected[top][sub] if sub else expected[top]
+        require_same_config(path, {section: a}, {section: b}, f"{section} configuration")
+    load_modules(path, modules)
+    return path, saved, read_normalizer(path)
+
+
+# ---- the stages -----------------------------------------------------------------------------------
+
+def build_stage(opts: RunOptions, progress=None) -> Stage:
+    if opts.stage == "ae":
+        return _ae_stage(opts, progress)
+    if opts.stage == "video":
+        return _video_stage(opts, progress)
+    if opts.stage == "action":
+        return _action_stage(opts, progress)
+    raise ValueError(f"unknown stage {opts.stage!r}; valid: ae, video, action")
+
+
+def _ae_stage(opts, progress):
+    preset, windows, tp, cfg = resolve(opts)
+    train, held = _episodes(opts, windows)
+    torch.manual_seed(cfg.seed)
+    ae = ConvAutoencoder(preset.autoencoder)
+    train_pool = ImagePool(train, windows.cameras, cfg.ae_frame_stride, progress)
+    val_pool = ImagePool(held, windows.cameras, cfg.ae_frame_stride * 4) if held else None
+    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+
+    def finish(trained: ConvAutoencoder, rank: int = 0, world: int = 1):
+        # Every process encodes its share of the episodes (files are written atomically).
+        cache = latent_cache(opts, windows, trained)
+        paths = [r.path for r in train + held]
+        cache.ensure(paths[rank::world], encode_episode_fn(trained), progress if rank == 0 else None)
+        return {"latent_cache": str(cache.dir)}
+
+    return Stage("ae", config, AETrain(ae), "autoencoder", {}, train_pool, val_pool, None, cfg, ("loss",), finish,
+                 {"train_images": len(train_pool)})
+
+
+def _video_stage(opts, progress):
+    preset, windows, tp, cfg = resolve(opts)
+    train, held = _episodes(opts, windows)
+    ae = ConvAutoencoder(preset.autoencoder)
+    src, _, _ = _load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
+    cache = latent_cache(opts, windows, ae)
+    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
+    normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
+    vocab = preset.video.vocab_size
+    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride, with_actions=False)
+    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1, with_actions=False) if held else None
+    torch.manual_seed(cfg.seed)
+    video = VideoDiT(preset.video)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+    config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
+    return Stage("video", config, VideoTrain(video), "video", {"autoencoder": ae}, train_data, val_data, normalizer,
+                 cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data)})
+
+
+def _action_stage(opts, progress):
+    preset, windows, tp, cfg = resolve(opts)
+    train, held = _episodes(opts, windows)
+    ae, video = ConvAutoencoder(preset.autoencoder), VideoDiT(preset.video)
+    video_fields = ["model.autoencoder", "model.video", "windows.memory_frames", "windows.future_frames",
+                    "windows.memory_stride", "windows.future_stride", "windows.cameras", "windows.tasks",
+                    "windows.instruction_len"]
+    src, saved, prev_norm = _load_previous(opts, "video", preset, windows, {"autoencoder": ae, "video": video},
+                                           video_fields)
+    if prev_norm is None or "latent" not in prev_norm:
+        raise ValueError(f"{src} has no latent statistics; it is not a finished video-stage checkpoint")
+    cache = latent_cache(opts, windows, ae)
+    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
+    normalizer = Normalizer({"latent": prev_norm.stats["latent"]})
+    vocab = preset.video.vocab_size
+    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride)
+    for name, stats in window_stats(train_data.timelines, windows, cfg.anchor_stride * windows.latent_stride).items():
+        normalizer.add(name, stats)
+    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
+    torch.manual_seed(cfg.seed)
+    action = ActionDiT(preset.action)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+    config["sources"] = {**saved.get("sources", {}),
+                         "video": {"path": str(src), "weights": weights_id(video.state_dict())}}
+    keys = ("loss", "action", "force") if preset.action.predict_wrench else ("loss", "action")
+    return Stage("action", config, ActionTrain(action, video), "action", {"autoencoder": ae, "video": video},
+                 train_data, val_data, normalizer, cfg, keys, None,
+                 {"latent_cache": str(cache.dir), "train_windows": len(train_data)})

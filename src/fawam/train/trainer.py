@@ -1,0 +1,339 @@
+"""One trainer for every stage, on `accelerate` (SPEC 5; paper Appendix: AdamW, warmup-constant LR,
+grad clip 1.0, bf16 + DeepSpeed ZeRO-2 at the paper's scale).
+
+    run_stage(stage, run_dir)   trains stage.train_module for stage.cfg.steps optimiser steps
+
+Processes: one CPU process here; `accelerate launch --num_processes N` gives DDP across processes
+(gloo on CPU, NCCL on GPUs); `accelerate launch --config_file configs/accelerate/paper_zero2.yaml`
+gives DeepSpeed ZeRO-2 with bf16 (needs GPUs and `pip install deepspeed`; not runnable here).
+The global batch is fixed by the config; each process computes its slice of it (data.py), so the
+loss curve does not depend on the number of processes.
+
+Run directory:
+
+    run.json                    the run's configuration (compared on resume)
+    metrics.csv                 step, losses, lr, grad_norm, samples_per_s, elapsed_s, val_loss
+    checkpoints/step_0000200/   config.json, model.safetensors, normalizer.json,
+                                training_state/{optimizer.pt, scheduler.pt, rng.pt, trainer_state.json}
+    checkpoints/latest          name of the newest complete checkpoint
+    final/                      the last step's weights, config and statistics (no training state)
+
+Resuming (the default when checkpoints exist) restores weights, optimiser, scheduler, RNG and
+step, truncates metrics.csv to that step, and continues; since every batch and its noise are a
+function of (seed, step), the resumed curve is the uninterrupted one. A run directory holding
+another configuration is refused (only steps and logging intervals may change). Checkpoints are
+written to a temporary directory and renamed, so a kill never leaves a half checkpoint behind.
+Under DeepSpeed the optimiser state is sharded; it is saved with accelerate's save_state under
+training_state/accelerate/ instead.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
+                                       save_pretrained)
+from fawam.train.config import RESUMABLE_CHANGES
+from fawam.train.data import GlobalBatches, sample_seeds
+from fawam.train.stages import Stage
+
+STATE_DIR = "training_state"
+IGNORED_ON_RESUME = tuple(f"train.{k}" for k in RESUMABLE_CHANGES) + ("git_commit", "git_dirty")
+
+
+# ---- optimiser (nanoGPT's configure_optimizers: decay matrices, not biases / norms / gains) --------
+
+def configure_optimizer(model: torch.nn.Module, cfg) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    decay = [p for p in params if p.dim() >= 2]
+    no_decay = [p for p in params if p.dim() < 2]
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
+
+
+def warmup_constant(warmup_steps: int):
+    """Linear warmup over `warmup_steps` optimiser steps, then constant (paper: 1000 steps)."""
+    def f(step):
+        return 1.0 if warmup_steps <= 0 else min(1.0, (step + 1) / warmup_steps)
+    return f
+
+
+# ---- checkpoints -----------------------------------------------------------------------------------
+
+def _rng_state() -> dict:
+    np_state = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "numpy_keys": torch.from_numpy(np_state[1].astype(np.int64)),
+            "numpy_pos": int(np_state[2]), "numpy_has_gauss": int(np_state[3]), "numpy_gauss": float(np_state[4]),
+            "python": list(random.getstate()[1]), "python_version": int(random.getstate()[0])}
+
+
+def _set_rng_state(s: dict) -> None:
+    torch.set_rng_state(s["torch"])
+    np.random.set_state(("MT19937", s["numpy_keys"].numpy().astype(np.uint32), s["numpy_pos"],
+                         s["numpy_has_gauss"], s["numpy_gauss"]))
+    random.setstate((s["python_version"], tuple(s["python"]), None))
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    pointer = run_dir / "checkpoints" / "latest"
+    if not pointer.is_file():
+        return None
+    path = run_dir / "checkpoints" / pointer.read_text().strip()
+    return path if (path / STATE_DIR / "trainer_state.json").is_file() else None
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class Trainer:
+    def __init__(self, stage: Stage, run_dir, resume: bool = True, progress: bool = True, accelerator=None,
+                 wandb_project: str | None = None):
+        from accelerate import Accelerator
+        from accelerate.utils import DistributedType
+
+        self.stage, self.cfg = stage, stage.cfg
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        # step_scheduler_with_optimizer=False: one scheduler step per optimiser step, whatever the
+        # number of processes (accelerate otherwise steps it once per process).
+        self.acc = accelerator or Accelerator(cpu=not torch.cuda.is_available(), step_scheduler_with_optimizer=False,
+                                              mixed_precision=self.cfg.mixed_precision,
+                                              log_with="wandb" if wandb_project else None)
+        self.wandb = bool(wandb_project)
+        if self.wandb:                     # optional, off by default; needs `pip install wandb`
+            self.acc.init_trackers(wandb_project, config=stage.config,
+                                   init_kwargs={"wandb": {"name": f"{stage.name}-{Path(run_dir).name}"}})
+        acc, cfg = self.acc, self.cfg
+        if cfg.batch_size % acc.num_processes:
+            raise ValueError(f"global batch {cfg.batch_size} is not divisible by {acc.num_processes} processes")
+        self.local_batch = cfg.batch_size // acc.num_processes
+        self.deepspeed = acc.distributed_type == DistributedType.DEEPSPEED
+        if self.deepspeed:   # no DataLoader is prepared, so DeepSpeed is told the micro-batch directly
+            acc.state.deepspeed_plugin.deepspeed_config["train_micro_batch_size_per_gpu"] = self.local_batch
+        self.batches = GlobalBatches(len(stage.train_data), cfg.batch_size, cfg.seed)
+        self.step = 0
+
+        model = stage.train_module
+        opt = configure_optimizer(stage.trainable, cfg)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_constant(cfg.warmup_steps))
+        self._prepare_run_dir(resume)
+        self._resume_path = latest_checkpoint(self.run_dir) if resume else None
+        if self._resume_path is not None:
+            self._check_resumable(self._resume_path)
+            load_modules(self._resume_path, {stage.prefix: stage.trainable})   # before DDP wraps it
+        self.model, self.opt, self.sched = acc.prepare(model, opt, sched)
+        self.params = [p for p in self.model.parameters() if p.requires_grad]
+        if self._resume_path is not None:
+            self._load_training_state(self._resume_path)
+
+    # ---- run directory -------------------------------------------------------------------------
+
+    def _prepare_run_dir(self, resume: bool) -> None:
+        run_json = self.run_dir / "run.json"
+        if self.acc.is_main_process:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if run_json.is_file():
+                if not resume and latest_checkpoint(self.run_dir) is not None:
+                    raise ValueError(f"{self.run_dir} already holds a run; resume it, or pick another "
+                                     "--out / --run-name")
+                diffs = config_differences(json.loads(run_json.read_text()), self.stage.config, IGNORED_ON_RESUME)
+                if diffs and latest_checkpoint(self.run_dir) is not None:
+                    raise CheckpointMismatchError(
+                        f"{self.run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
+                        "refusing to resume it. Pick another --out / --run-name.")
+            _write_text_atomic(run_json, json.dumps(self.stage.config, indent=1))
+        self.acc.wait_for_everyone()
+
+    def _check_resumable(self, path: Path) -> None:
+        diffs = config_differences(read_config(path), {**self.stage.config, "format": "fawam-checkpoint",
+                                                       "version": 1}, IGNORED_ON_RESUME + ("modules",))
+        if diffs:
+            raise CheckpointMismatchError(f"checkpoint {path} is from another configuration "
+                                          f"({'; '.join(diffs[:6])}); refusing to resume from it")
+
+    # ---- state -------------------------------------------------------------------------------------
+
+    def _load_training_state(self, path: Path) -> None:
+        sdir = path / STATE_DIR
+        state = json.loads((sdir / "trainer_state.json").read_text())
+        if self.deepspeed:
+            self.acc.load_state(str(sdir / "accelerate"))
+        else:
+            self.opt.load_state_dict(torch.load(sdir / "optimizer.pt", weights_only=True))
+            self.sched.load_state_dict(torch.load(sdir / "scheduler.pt", weights_only=True))
+        _set_rng_state(torch.load(sdir / "rng.pt", weights_only=True))
+        self.step = int(state["step"])
+        if self.step > self.cfg.steps:
+            raise ValueError(f"checkpoint {path} is at step {self.step}, beyond the configured {self.cfg.steps} steps")
+
+    def _modules(self) -> dict:
+        return {self.stage.prefix: self.acc.unwrap_model(self.model).model, **self.stage.frozen}
+
+    def save_checkpoint(self) -> Path:
+        name = f"step_{self.step:07d}"
+        ckpt_root = self.run_dir / "checkpoints"
+        path = ckpt_root / name
+        if self.deepspeed:
+            self.acc.save_state(str(self.run_dir / ".ds_state"))   # collective: every process
+        if self.acc.is_main_process:
+            def write_state(sdir: Path):
+                sdir.mkdir()
+                if self.deepspeed:
+                    shutil.move(str(self.run_dir / ".ds_state"), str(sdir / "accelerate"))
+                else:
+                    torch.save(self.opt.state_dict(), sdir / "optimizer.pt")
+                    torch.save(self.sched.state_dict(), sdir / "scheduler.pt")
+                torch.save(_rng_state(), sdir / "rng.pt")
+                (sdir / "trainer_state.json").write_text(json.dumps(
+                    {"step": self.step, "epoch": self.batches.epoch(self.step), "time_utc": time.time()}))
+
+            save_pretrained(path, self.stage.config, self._modules(), self.stage.normalizer,
+                            extra_files={STATE_DIR: write_state})
+            _write_text_atomic(ckpt_root / "latest", name)
+            old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir())[:-self.cfg.keep_checkpoints]
+            for p in old:
+                shutil.rmtree(p, ignore_errors=True)
+        self.acc.wait_for_everyone()
+        return path
+
+    def save_final(self) -> Path:
+        path = self.run_dir / "final"
+        if self.acc.is_main_process:
+            save_pretrained(path, {**self.stage.config, "step": self.step}, self._modules(), self.stage.normalizer)
+        self.acc.wait_for_everyone()
+        return path
+
+    # ---- metrics -----------------------------------------------------------------------------------
+
+    def _columns(self) -> list[str]:
+        return (["step", "epoch"] + list(self.stage.loss_keys) +
+                ["lr", "grad_norm", "samples_per_s", "elapsed_s", "val_loss"])
+
+    def _open_metrics(self):
+        path = self.run_dir / "metrics.csv"
+        rows = []
+        if path.is_file():
+            with open(path, newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("step") and int(r["step"]) <= self.step]
+        f = open(path, "w", newline="")
+        writer = csv.DictWriter(f, fieldnames=self._columns())
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({k: r.get(k, "") for k in self._columns()})
+        f.flush()
+        return f, writer
+
+    @torch.no_grad()
+    def validation_loss(self) -> float | None:
+        """Mean loss on a fixed, seeded subset of held-out windows (fixed noise too)."""
+        data = self.stage.val_data
+        if data is None or len(data) == 0:
+            return None
+        n = min(self.cfg.eval_samples, len(data))
+        idx = np.random.default_rng([self.cfg.seed, 99]).choice(len(data), n, replace=False)
+        seeds = sample_seeds(self.cfg.seed + 1, 0, n)
+        module = self.acc.unwrap_model(self.model)
+        module.eval()
+        total = 0.0
+        for i in range(0, n, self.local_batch):
+            batch = data.collate(idx[i:i + self.local_batch])
+            batch["seeds"] = torch.as_tensor(seeds[i:i + self.local_batch])
+            with self.acc.autocast():
+                total += float(module(self._to_device(batch))["loss"]) * len(batch["seeds"])
+        module.train()
+        return total / n
+
+    def _to_device(self, batch):
+        return {k: v.to(self.acc.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+    # ---- the loop ----------------------------------------------------------------------------------
+
+    def fit(self) -> dict:
+        from tqdm.auto import tqdm
+
+        acc, cfg, stage = self.acc, self.cfg, self.stage
+        main = acc.is_main_process
+        f, writer = self._open_metrics() if main else (None, None)
+        rank_slice = slice(acc.process_index * self.local_batch, (acc.process_index + 1) * self.local_batch)
+        # In a log file (not a terminal) the bar is redrawn every 30 s instead of continuously.
+        bar = tqdm(total=cfg.steps, initial=self.step, desc=f"stage {stage.name}", disable=not (main and self.progress),
+                   dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 30.0)
+        t_start = t_last = time.perf_counter()
+        steps_since, val = 0, None
+        start_step = self.step
+        self.model.train()
+        try:
+            while self.step < cfg.steps:
+                idx = self.batches.indices(self.step)
+                seeds = sample_seeds(cfg.seed, self.step, cfg.batch_size)
+                batch = stage.train_data.collate(idx[rank_slice])
+                batch["seeds"] = torch.as_tensor(seeds[rank_slice])
+                with acc.autocast():
+                    losses = self.model(self._to_device(batch))
+                acc.backward(losses["loss"])
+                grad_norm = acc.clip_grad_norm_(self.params, cfg.grad_clip) if cfg.grad_clip > 0 else None
+                self.opt.step()
+                self.sched.step()
+                self.opt.zero_grad(set_to_none=True)
+                self.step += 1
+                steps_since += 1
+
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    vals = acc.reduce(torch.stack([losses[k].detach().float() for k in stage.loss_keys]), "mean")
+                    now = time.perf_counter()
+                    row = {"step": self.step, "epoch": f"{self.batches.epoch(self.step):.4f}",
+                           **{k: f"{float(v):.8g}" for k, v in zip(stage.loss_keys, vals)},
+                           "lr": f"{self.sched.get_last_lr()[0]:.6g}",
+                           "grad_norm": "" if grad_norm is None else f"{float(grad_norm):.6g}",
+                           "samples_per_s": f"{steps_since * cfg.batch_size / max(now - t_last, 1e-9):.2f}",
+                           "elapsed_s": f"{now - t_start:.1f}", "val_loss": ""}
+                    t_last, steps_since = now, 0
+                    if (cfg.eval_every and self.step % cfg.eval_every == 0) or self.step == cfg.steps:
+                        if main:
+                            val = self.validation_loss()
+                            row["val_loss"] = "" if val is None else f"{val:.8g}"
+                        acc.wait_for_everyone()
+                    if self.wandb:
+                        self.acc.log({k: float(v) for k, v in row.items() if v not in ("", None)}, step=self.step)
+                    if main:
+                        writer.writerow(row)
+                        f.flush()
+                        bar.set_postfix(loss=row["loss"], **({"val": row["val_loss"]} if row["val_loss"] else {}),
+                                        refresh=False)
+                bar.update(1)
+                if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
+                    self.save_checkpoint()
+        finally:
+            bar.close()
+            if f is not None:
+                f.close()
+        if self.wandb:
+            acc.end_training()
+        final = self.save_final()
+        result = {"stage": stage.name, "step": self.step, "num_processes": acc.num_processes,
+                  "distributed_type": str(acc.distributed_type), "local_batch": self.local_batch, "resumed_from": start_step if self._resume_path else None,
+                  "final": str(final), "train_seconds": round(time.perf_counter() - t_start, 1),
+                  "val_loss": val, **stage.info}
+        if stage.finish is not None:
+            result.update(stage.finish(self.acc.unwrap_model(self.model).model, acc.process_index,
+                                       acc.num_processes) or {})
+            acc.wait_for_everyone()
+        return result
+
+
+def run_stage(stage: Stage, run_dir, resume: bool = True, progress: bool = True,
+              wandb_project: str | None = None) -> dict:
+    return Trainer(stage, run_dir, resume=resume, progress=progress, wandb_project=wandb_project).fit()

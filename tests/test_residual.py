@@ -1,0 +1,292 @@
+"""The residual corrector (stage 3): its shapes and input sets, the frozen force encoder, balanced
+batches, training on collected intervention data, checkpoints, runtime parity and bad inputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fawam.collect_interventions import chunk_episode, collect_interventions, make_policy, run_chunk_episode
+from fawam.data.normalize import Normalizer, Stats
+from fawam.data.store import Recorder, write_episode
+from fawam.models import ActionDiT
+from fawam.models.force import ForceEncoder, ForceEncoderConfig
+from fawam.models.presets import get_preset as model_preset
+from fawam.models.residual import Corrector, CorrectorFeed, ResidualConfig, ResidualCorrector, upcoming
+from fawam.policies.checkpoint import save_pretrained, weights_id
+from fawam.sim import make_env
+from fawam.train.residual import (BalancedBatches, ResidualTrainConfig, episode_samples, load_force_encoder,
+                                  train_residual)
+
+SMALL_FORCE = ForceEncoderConfig(hidden_dim=32, out_dim=16)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    # Batch-128 MLP steps: one thread is fastest, and on a shared 2-core machine far steadier.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _inputs(c: ResidualConfig, B: int = 3, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.randn(*s, generator=g)  # noqa: E731
+    out = {"proprio": r(B, 12), "base_delta": r(B, c.preview_steps, 6), "wrench_window": r(B, 60, 6)}
+    if c.uses_prediction:
+        out.update(pred_wrench=r(B, c.preview_steps, 6), wrench_error=r(B, c.error_steps, 6))
+    return out
+
+
+def _unit_normalizer(c: ResidualConfig) -> Normalizer:
+    ones = lambda d: Stats(np.zeros(d), np.ones(d), -np.ones(d), np.ones(d), 1)  # noqa: E731
+    return Normalizer({"wrench": ones(6), "wrench_error": ones(6), "base_delta": ones(6), "proprio": ones(12),
+                       "residual": ones(6)})
+
+
+# ---- the network -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("variant", ["full", "res_only"])
+def test_corrector_outputs_a_residual_chunk_and_a_gate_logit(variant):
+    c = ResidualConfig(variant=variant, error_steps=7, preview_steps=5, residual_steps=4)
+    m = ResidualCorrector(c).eval()
+    res, logit = m(**_inputs(c, B=3))
+    assert res.shape == (3, 4, 6) and logit.shape == (3,)
+    # Two shared hidden layers of 256 (GELU, dropout 0.1) under the two heads.
+    linears = [l for l in m.trunk if isinstance(l, torch.nn.Linear)]
+    assert [l.out_features for l in linears] == [256, 256] and linears[0].in_features == c.input_dim
+    assert sum(isinstance(l, torch.nn.GELU) for l in m.trunk) == 2
+    assert [l.p for l in m.trunk if isinstance(l, torch.nn.Dropout)] == [0.1, 0.1]
+
+
+def test_residual_only_reads_ct_base_actions_and_proprio_only():
+    full, ro = ResidualConfig(variant="full"), ResidualConfig(variant="res_only")
+    d_c, H_p, H_e = full.force.out_dim, full.preview_steps, full.error_steps
+    assert ro.input_dim == d_c + H_p * 6 + 12
+    assert full.input_dim == ro.input_dim + H_e * 6 + H_p * 6
+    m = ResidualCorrector(ro).eval()
+    x = _inputs(ro)
+    with pytest.raises(ValueError, match="residual-only"):
+        m(**x, pred_wrench=torch.zeros(3, H_p, 6), wrench_error=torch.zeros(3, H_e, 6))
+    # The full corrector does read the tracking error and the predicted wrench.
+    mf = ResidualCorrector(full).eval()
+    torch.nn.init.normal_(mf.residual_head.weight)
+    x = _inputs(full)
+    a = mf(**x)[0]
+    assert not torch.equal(a, mf(**{**x, "wrench_error": x["wrench_error"] + 1})[0])
+    assert not torch.equal(a, mf(**{**x, "pred_wrench": x["pred_wrench"] + 1})[0])
+    with pytest.raises(ValueError, match="pred_wrench and wrench_error"):
+        mf(x["proprio"], x["base_delta"], wrench_window=x["wrench_window"])
+
+
+def test_the_force_encoder_is_frozen_and_gets_no_gradient():
+    enc = ForceEncoder(ForceEncoderConfig())
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    c = ResidualConfig()
+    m = ResidualCorrector(c, enc)
+    m.train()
+    assert not m.force_encoder.training and m.trunk.training          # frozen: eval whatever the trainer asks
+    opt = torch.optim.AdamW(m.trainable_parameters(), lr=1e-2)
+    for _ in range(3):
+        res, logit = m(**_inputs(c))
+        (res.pow(2).mean() + logit.pow(2).mean()).backward()
+        assert all(p.grad is None for p in m.force_encoder.parameters())
+        opt.step()
+        opt.zero_grad()
+    assert all(torch.equal(before[k], v) for k, v in m.force_encoder.state_dict().items())
+    assert not any(p is q for p in m.trainable_parameters() for q in enc.parameters())
+
+
+def test_force_encoder_loads_by_key_prefix_from_a_stage2_checkpoint(tmp_path):
+    preset = model_preset("tiny")
+    action = ActionDiT(preset.action)
+    wrench = Stats(np.arange(6.0), np.full(6, 2.0), np.zeros(6), np.ones(6), 10)
+    save_pretrained(tmp_path / "action", {"stage": "action", "model": preset.to_dict()}, {"action": action},
+                    Normalizer({"wrench": wrench}))
+    enc, stats, info = load_force_encoder(tmp_path / "action", ForceEncoderConfig())
+    assert enc.config == preset.action.force and info["weights"] == weights_id(action.force_encoder.state_dict())
+    assert all(torch.equal(v, action.force_encoder.state_dict()[k]) for k, v in enc.state_dict().items())
+    np.testing.assert_array_equal(stats.mean, wrench.mean)               # its input normalisation comes along
+    assert not any(p.requires_grad for p in enc.parameters())
+    fresh, none, info = load_force_encoder("fresh", SMALL_FORCE)
+    assert none is None and info["source"] == "fresh" and fresh.config == SMALL_FORCE
+
+
+def test_balanced_batches_hold_64_interventions_and_64_others():
+    gate = np.zeros(1000)
+    gate[np.random.default_rng(0).choice(1000, 90, replace=False)] = 1
+    b = BalancedBatches(gate, per_class=64, seed=3)
+    seen = []
+    for step in range(4):
+        pos, neg = b.batch(step)
+        assert len(pos) == len(neg) == 64
+        assert np.all(gate[pos] == 1) and np.all(gate[neg] == 0)
+        seen.append(pos)
+    # 90 intervention samples: the first 90 drawn are each of them once (a permutation), then a new cycle.
+    first = np.concatenate(seen)[:90]
+    assert len(np.unique(first)) == 90
+    again = BalancedBatches(gate, per_class=64, seed=3)
+    assert all(np.array_equal(x, y) for x, y in zip(b.batch(7), again.batch(7)))   # a function of (seed, step)
+    assert b.steps_per_epoch() == 8
+    with pytest.raises(ValueError, match="both classes"):
+        BalancedBatches(np.zeros(10))
+
+
+# ---- data, training, checkpoints ----------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def intervention_store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("interventions")
+    s = collect_interventions("wipe_vase", 3, root, policy="scripted:noisy", progress=False)
+    assert s["complete"] == 3 and s["intervention_frames"] > 0
+    return root
+
+
+class _Spy:
+    """A corrector that only records what the runtime feed gives it (and never corrects)."""
+
+    def __init__(self, config):
+        self.config, self.seen = config, []
+
+    def step(self, wrench_window, proprio, base_actions, pred_wrenches=None, wrench_error=None):
+        self.seen.append([np.array(wrench_window, np.float64), np.array(proprio, np.float64), base_actions.copy(),
+                          pred_wrenches.copy(), wrench_error.copy()])
+        return np.zeros((self.config.residual_steps, 6)), 0.0
+
+
+def test_training_samples_are_what_the_runtime_feed_gives(tmp_path):
+    cfg = ResidualConfig()
+    env = make_env("wipe_vase", render=False, time_limit_s=4.0)
+    spy = _Spy(cfg)
+    rec = Recorder(env, seed=5, meta={"task": "wipe_vase"})
+    info = run_chunk_episode(env, make_policy("scripted:noisy", env, 5), 5, corrector=spy, corrector_every=1,
+                             on_step=rec)
+    s = episode_samples(write_episode(tmp_path, chunk_episode(rec, info)), cfg)
+    assert len(s) == len(spy.seen) > 30
+    for i, name in enumerate(("wrench_window", "proprio", "base_actions", "pred_wrench", "wrench_error")):
+        online = np.stack([x[i] for x in spy.seen])
+        tol = 1e-5 if name == "wrench_window" else 0.0                   # obs["wrench"] is float32
+        np.testing.assert_allclose(getattr(s, name), online, atol=tol, rtol=0, err_msg=name)
+
+
+def test_a_gate_at_or_below_tau_leaves_the_base_commands_untouched():
+    class AlwaysOn(_Spy):
+        def step(self, *a, **k):
+            return np.full((self.config.residual_steps, 6), 0.01), 0.7
+
+    env = make_env("peel_cucumber", render=False, time_limit_s=3.0)
+    cmds = {}
+    for key, corr, tau in (("base", None, 0.8), ("tau", AlwaysOn(ResidualConfig()), 0.7),
+                           ("on", AlwaysOn(ResidualConfig()), 0.5)):
+        rows = []
+        run_chunk_episode(env, make_policy("scripted:noisy", env, 1), 1, corrector=corr, tau=tau,
+                          on_step=lambda o, a, i, **s: rows.append(a) if o is not None else None)
+        cmds[key] = np.array(rows)
+    np.testing.assert_array_equal(cmds["tau"], cmds["base"])              # g = 0.7 <= tau = 0.7: bit for bit
+    assert not np.array_equal(cmds["on"][:5], cmds["base"][:5])
+
+
+def test_a_tiny_training_run_reduces_the_loss_and_round_trips_exactly(intervention_store, tmp_path):
+    mc = ResidualConfig(force=SMALL_FORCE)
+    tc = ResidualTrainConfig(epochs=8, ckpt_every_epochs=4, eval_every_epochs=4, per_class=32)
+    out = train_residual(intervention_store, tmp_path / "run", mc, tc, force_encoder="fresh", progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert len(rows) == 8 and float(rows[-1]["loss"]) < 0.6 * float(rows[0]["loss"])
+    cfg = json.loads((tmp_path / "run" / "final" / "config.json").read_text())
+    assert cfg["stage"] == "residual" and cfg["train"]["per_class"] == 32 and cfg["force_encoder"]["source"] == "fresh"
+    assert out["train_intervention_samples"] > 0
+    # The checkpoint rebuilds the same corrector: same weights, same statistics, same outputs bit for bit.
+    corr = Corrector.from_pretrained(tmp_path / "run" / "final")
+    assert (tmp_path / "run" / "final" / "normalizer.json").is_file()
+    s = episode_samples(next((intervention_store / "wipe_vase").glob("episode_*")), mc)
+    k = int(np.argmax(s.gate > 0))
+    args = (s.wrench_window[k], s.proprio[k], s.base_actions[k], s.pred_wrench[k], s.wrench_error[k])
+    r1, g1 = corr.step(*args)
+    again = Corrector.from_pretrained(tmp_path / "run" / "final")
+    r2, g2 = again.step(*args)
+    assert r1.shape == (10, 6) and 0.0 <= g1 <= 1.0
+    np.testing.assert_array_equal(r1, r2)
+    assert g1 == g2
+    assert weights_id(corr.model.state_dict()) == weights_id(again.model.state_dict())
+    assert cfg["modules"]["corrector"] == weights_id(corr.model.state_dict())
+
+
+def test_training_resumes_where_it_stopped(intervention_store, tmp_path):
+    mc = ResidualConfig(force=SMALL_FORCE, variant="res_only")
+    straight = train_residual(intervention_store, tmp_path / "a", mc,
+                              ResidualTrainConfig(epochs=4, ckpt_every_epochs=2, per_class=16, max_steps_per_epoch=3),
+                              force_encoder="fresh", progress=False)
+    train_residual(intervention_store, tmp_path / "b", mc,
+                   ResidualTrainConfig(epochs=2, ckpt_every_epochs=2, per_class=16, max_steps_per_epoch=3),
+                   force_encoder="fresh", progress=False)
+    resumed = train_residual(intervention_store, tmp_path / "b", mc,
+                             ResidualTrainConfig(epochs=4, ckpt_every_epochs=2, per_class=16, max_steps_per_epoch=3),
+                             force_encoder="fresh", progress=False)
+    assert resumed["steps"] == straight["steps"] == 12
+    a = Corrector.from_pretrained(tmp_path / "a" / "final").model.state_dict()
+    b = Corrector.from_pretrained(tmp_path / "b" / "final").model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)                       # the uninterrupted run, exactly
+    assert len(list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))) == 4
+
+
+# ---- inputs at runtime ------------------------------------------------------------------------------
+
+def test_corrector_step_rejects_bad_inputs_with_clear_errors():
+    c = ResidualConfig(force=SMALL_FORCE)
+    corr = Corrector(ResidualCorrector(c), _unit_normalizer(c))
+    ok = dict(wrench_window=np.zeros((60, 6)), proprio=np.zeros(12), base_actions=np.zeros((10, 6)),
+              pred_wrenches=np.zeros((10, 6)), wrench_error=np.zeros((10, 6)))
+    r, g = corr.step(**ok)
+    assert r.shape == (10, 6) and np.all(r == 0) and g == pytest.approx(0.5)   # starts from "change nothing"
+    for key, bad, msg in (("wrench_window", np.full((60, 6), np.nan), "wrench_window contains NaN"),
+                          ("proprio", np.zeros(11), r"proprio has shape \(11,\)"),
+                          ("base_actions", np.zeros((9, 6)), "base_actions has shape"),
+                          ("wrench_error", np.array([[np.inf] * 6] * 10), "wrench_error contains NaN or inf")):
+        with pytest.raises(ValueError, match=msg):
+            corr.step(**{**ok, key: bad})
+    with pytest.raises(ValueError, match="needs pred_wrenches"):
+        corr.step(**{**ok, "pred_wrenches": None})
+    with pytest.raises(ValueError, match="expected \\[B, 60, 6\\]"):
+        ResidualCorrector(c)(torch.zeros(1, 12), torch.zeros(1, 10, 6), wrench_window=torch.zeros(1, 30, 6),
+                             pred_wrench=torch.zeros(1, 10, 6), wrench_error=torch.zeros(1, 10, 6))
+
+
+@pytest.mark.parametrize("variant", ["full", "res_only"])
+def test_the_numpy_runtime_path_computes_what_the_torch_module_does(variant):
+    c = ResidualConfig(variant=variant)
+    torch.manual_seed(1)
+    model = ResidualCorrector(c)
+    torch.nn.init.normal_(model.residual_head.weight, std=0.05)       # a non-trivial residual head
+    fast, ref = Corrector(model, _unit_normalizer(c)), Corrector(model, _unit_normalizer(c), backend="torch")
+    rng = np.random.default_rng(0)
+    kw = dict(wrench_window=rng.normal(0, 3, (60, 6)), proprio=rng.normal(size=12), base_actions=rng.normal(size=(10, 6)))
+    if c.uses_prediction:
+        kw.update(pred_wrenches=rng.normal(size=(10, 6)), wrench_error=rng.normal(size=(10, 6)))
+    (r1, g1), (r2, g2) = fast.step(**kw), ref.step(**kw)
+    assert np.abs(r2).max() > 0.1
+    np.testing.assert_allclose(r1, r2, atol=1e-5)
+    assert g1 == pytest.approx(g2, abs=1e-6)
+
+
+def test_corrector_feed_pads_past_the_chunk_end_and_tracks_the_error():
+    c = ResidualConfig(error_steps=3, preview_steps=4)
+    feed = CorrectorFeed(c)
+    with pytest.raises(RuntimeError, match="no chunk"):
+        feed.inputs()
+    acts, wr = np.arange(30.0)[:, None] * np.ones(6), np.ones((30, 6))
+    feed.new_chunk(acts, wr, index=28)                                  # a late chunk spliced at step 28
+    x = feed.inputs()
+    np.testing.assert_array_equal(x["base_actions"][:, 0], [28, 29, 29, 29])
+    assert not x["wrench_error"].any()                                  # nothing executed yet: zeros
+    feed.step_done(np.full(6, 3.0))
+    np.testing.assert_array_equal(feed.inputs()["wrench_error"][-1], np.full(6, 2.0))
+    np.testing.assert_array_equal(upcoming(acts, 0, 2), acts[:2])
+    with pytest.raises(ValueError, match="finite"):
+        feed.new_chunk(np.full((30, 6), np.nan), wr)
+    with pytest.raises(ValueError, match="predicted wrenches"):
+        feed.new_chunk(acts, None)

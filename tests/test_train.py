@@ -1,0 +1,254 @@
+"""The trainer (src/fawam/train): the three stages chained on a synthetic store, checkpoints,
+resume after a kill, DDP across two CPU processes (gloo), refusal of foreign checkpoints.
+
+Tiny preset, a few steps each; the subprocess tests start fresh Python processes (torch import
+dominates). The whole file takes well under two minutes on two cores.
+"""
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, save_pretrained
+from fawam.policies.fawam_policy import FawamPolicy
+from fawam.train.stages import RunOptions, build_stage
+from fawam.train.trainer import Trainer, configure_optimizer, run_stage
+from synthetic_store import write_synthetic_store
+
+TASKS = ("erase_whiteboard", "wipe_vase")
+FAST = {"steps": 6, "ckpt_every": 3, "log_every": 1, "eval_every": 0}
+
+
+def opts(tmp, stage, **kw):
+    return RunOptions(stage=stage, preset="tiny", data=str(tmp / "store"), out=str(tmp / "run"),
+                      overrides=dict(FAST, **kw.pop("overrides", {})), **kw)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("tiny")
+    write_synthetic_store(tmp / "store", tasks=TASKS, seeds=(0, 1, 2, 9), frames=40)
+    results = {s: run_stage(build_stage(opts(tmp, s)), opts(tmp, s).run_dir, progress=False)
+               for s in ("ae", "video", "action")}
+    return tmp, results
+
+
+def rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def obs_from_store(tmp, t=10):
+    from fawam.data.store import EpisodeStore, load_episode
+    from fawam.data.windows import EpisodeTimeline
+
+    ep = load_episode(EpisodeStore(tmp / "store").episodes("wipe_vase")[-1])
+    tl = EpisodeTimeline.from_episode(ep)
+    return {"images": {c: v[t] for c, v in ep.images().items()}, "wrench": tl.wrench_window(t).astype(np.float32),
+            "proprio": ep.frames["proprio"][t], "instruction": ep.meta["instruction"]}
+
+
+#################################################################################
+#                         Stages chained into a policy                          #
+#################################################################################
+
+def test_three_stages_chain_into_one_complete_policy_directory(tiny_run):
+    tmp, results = tiny_run
+    run = tmp / "run"
+    for stage, prefixes in (("ae", {"autoencoder"}), ("video", {"autoencoder", "video"}),
+                            ("action", {"autoencoder", "video", "action"})):
+        cfg = read_config(run / stage / "final")
+        assert cfg["stage"] == stage and set(cfg["modules"]) == prefixes
+        assert results[stage]["step"] == 6
+        r = rows(run / stage / "metrics.csv")
+        assert [int(x["step"]) for x in r] == list(range(1, 7)) and all(float(x["loss"]) > 0 for x in r)
+    assert set(rows(run / "action" / "metrics.csv")[0]) >= {"loss", "action", "force", "lr", "grad_norm"}
+    cfg = read_config(run / "action" / "final")
+    assert cfg["data"]["heldout_seeds"] == {t: [9] for t in TASKS}
+    assert cfg["data"]["train_seeds"] == {t: [0, 1, 2] for t in TASKS}
+    assert cfg["windows"]["action_repr"] == "delta" and cfg["windows"]["chunk_len"] == 8
+    assert Path(results["ae"]["latent_cache"]).is_dir()
+    norm = json.loads((run / "action" / "final" / "normalizer.json").read_text())
+    assert set(norm["stats"]) == {"latent", "action", "proprio", "wrench"}
+    assert all(set(s) >= {"mean", "std", "q01", "q99"} for s in norm["stats"].values())
+
+
+def test_stage_2_freezes_the_video_model_and_the_autoencoder(tiny_run):
+    tmp, _ = tiny_run
+    run = tmp / "run"
+    ids = {s: read_config(run / s / "final")["modules"] for s in ("ae", "video", "action")}
+    assert ids["action"]["video"] == ids["video"]["video"]              # unchanged by stage 2 training
+    assert ids["action"]["autoencoder"] == ids["video"]["autoencoder"] == ids["ae"]["autoencoder"]
+    stage = build_stage(opts(tmp, "action", run_name="probe"))
+    opt = configure_optimizer(stage.trainable, stage.cfg)
+    in_opt = {id(p) for g in opt.param_groups for p in g["params"]}
+    assert in_opt == {id(p) for p in stage.trainable.parameters()}
+    assert not any(p.requires_grad for p in stage.train_module.video.parameters())
+    stage.train_module.train()
+    assert not stage.train_module.video.training                       # stays in eval mode
+
+
+def test_checkpoint_round_trip_reproduces_the_policys_outputs_exactly(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    final = tmp / "run" / "action" / "final"
+    obs = obs_from_store(tmp)
+    a = FawamPolicy.from_pretrained(final)
+    first = a.predict_chunk(obs)
+    # Re-save the loaded weights, load them again: the chunk is bit-identical.
+    save_pretrained(tmp_path / "copy", read_config(final), {"autoencoder": a.autoencoder, "video": a.video,
+                                                            "action": a.action}, a.normalizer)
+    b = FawamPolicy.from_pretrained(tmp_path / "copy")
+    second = b.predict_chunk(obs)
+    assert np.array_equal(first[0], second[0]) and np.array_equal(first[1], second[1])
+    assert first[0].shape == (8, 6) and first[1].shape == (8, 6)
+
+
+#################################################################################
+#                              Refusing foreign state                           #
+#################################################################################
+
+def test_resuming_a_run_with_another_configuration_is_refused(tiny_run):
+    tmp, _ = tiny_run
+    stage = build_stage(opts(tmp, "video", overrides={"lr": 5e-4}))
+    with pytest.raises(CheckpointMismatchError, match="train.lr"):
+        Trainer(stage, opts(tmp, "video").run_dir, progress=False)
+
+
+def test_a_later_stage_refuses_an_earlier_checkpoint_of_another_model_config(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    foreign = tmp_path / "ae_other"
+    shutil.copytree(tmp / "run" / "ae" / "final", foreign)
+    cfg = json.loads((foreign / "config.json").read_text())
+    cfg["model"]["autoencoder"]["channels"] = [8, 16, 32]
+    (foreign / "config.json").write_text(json.dumps(cfg))
+    with pytest.raises(CheckpointMismatchError, match="model.autoencoder.channels"):
+        build_stage(opts(tmp, "video", run_name="v_foreign", init=str(foreign)))
+
+
+def test_weights_that_do_not_fit_are_refused_before_anything_is_loaded(tiny_run):
+    tmp, _ = tiny_run
+    from fawam.models import ActionDiT, ConvAutoencoder, get_preset
+
+    p = get_preset("tiny")
+    ae = ConvAutoencoder(p.autoencoder)
+    before = {k: v.clone() for k, v in ae.state_dict().items()}
+    wide = ActionDiT(dataclasses.replace(p.action, hidden_dim=32))    # another size than the checkpoint
+    with pytest.raises(CheckpointMismatchError, match="shape") as e:
+        load_modules(tmp / "run" / "action" / "final", {"autoencoder": ae, "action": wide})
+    assert "Nothing was loaded" in str(e.value)
+    assert all(torch.equal(before[k], v) for k, v in ae.state_dict().items())   # the fitting part untouched too
+
+
+#################################################################################
+#                         Subprocesses: kill/resume, DDP                        #
+#################################################################################
+
+def _cli(tmp, *args, nproc=1, port=None):
+    base = ["--preset", "tiny", "--data", str(tmp / "store"), "--no-progress", "--threads", "1", *args]
+    if nproc == 1:
+        return [sys.executable, "-m", "fawam.train", *base]
+    return [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(nproc),
+            "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
+            "--main_process_port", str(port), "-m", "fawam.train", *base]
+
+
+ENV = dict(os.environ, OMP_NUM_THREADS="1")
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_killed_run_resumes_from_its_saved_step_on_the_uninterrupted_curve(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    common = ["--stage", "video", "--init", str(tmp / "run" / "ae" / "final"), "--out", str(tmp_path),
+              "--log-every", "1", "--ckpt-every", "5", "--eval-every", "0"]
+    # The run to kill is configured far longer than it will live; steps may change on resume.
+    proc = subprocess.Popen(_cli(tmp, *common, "--run-name", "killed", "--steps", "100000"), env=ENV,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    latest = tmp_path / "killed" / "checkpoints" / "latest"
+    t0 = time.time()
+    while not latest.exists():
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.time() - t0 < 120, "no checkpoint within 2 minutes"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved_step = json.loads((latest.parent / latest.read_text().strip() / "training_state" /
+                             "trainer_state.json").read_text())["step"]
+    assert not (tmp_path / "killed" / "final").exists()
+    steps = str(saved_step + 8)
+    resumed = subprocess.run(_cli(tmp, *common, "--run-name", "killed", "--steps", steps), env=ENV,
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads(resumed.stdout)["resumed_from"] == saved_step
+    straight = subprocess.run(_cli(tmp, *common, "--run-name", "straight", "--steps", steps), env=ENV,
+                              capture_output=True, text=True, timeout=300)
+    assert straight.returncode == 0, straight.stderr
+    a, b = rows(tmp_path / "killed" / "metrics.csv"), rows(tmp_path / "straight" / "metrics.csv")
+    assert [int(r["step"]) for r in a] == [int(r["step"]) for r in b] == list(range(1, int(steps) + 1))
+    np.testing.assert_allclose([float(r["loss"]) for r in a], [float(r["loss"]) for r in b], rtol=1e-6)
+
+
+def test_two_gloo_processes_give_the_one_process_loss_curve_on_the_same_global_batch(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    # Stage 2: its masked loss is where a naive pooled mean would make the split matter.
+    common = ["--stage", "action", "--init", str(tmp / "run" / "video" / "final"), "--steps", "6",
+              "--batch-size", "8", "--log-every", "1", "--ckpt-every", "100", "--eval-every", "0"]
+    one = subprocess.run(_cli(tmp, *common, "--out", str(tmp_path / "one")), env=ENV, capture_output=True,
+                         text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run(_cli(tmp, *common, "--out", str(tmp_path / "two"), nproc=2, port=_free_port()),
+                         env=ENV, capture_output=True, text=True, timeout=300)
+    assert two.returncode == 0, two.stderr[-3000:]
+    info = json.loads(two.stdout[two.stdout.index("{"):])
+    assert info["num_processes"] == 2 and info["local_batch"] == 4 and "MULTI_CPU" in info["distributed_type"]
+    a, b = rows(tmp_path / "one" / "action" / "metrics.csv"), rows(tmp_path / "two" / "action" / "metrics.csv")
+    for key in ("loss", "action", "force", "grad_norm"):
+        np.testing.assert_allclose([float(r[key]) for r in a], [float(r[key]) for r in b], rtol=1e-4, err_msg=key)
+
+
+def test_held_out_evaluation_writes_metrics_baselines_pngs_and_provenance(tiny_run):
+    from fawam.train.evaluate import evaluate_run
+
+    tmp, _ = tiny_run
+    report = evaluate_run(opts(tmp, "action"), max_windows=12, pngs=2)
+    saved = json.loads(Path(report["summary"]["json"]).read_text())
+    wm, dec = saved["world_model"], saved["decoder"]
+    steps = saved["config"]["sampling"]["video_steps"]
+    assert {f"latent_{steps}_steps", "latent_1_step", f"pixel_{steps}_steps", "pixel_1_step"} <= set(wm)
+    assert wm["latent_1_step"]["copy_last_mse"] > 0 and "margin" in wm["latent_1_step"]
+    assert len(dec["action_mse_per_dim"]) == 6 and len(dec["wrench_mse_per_dim"]) == 6
+    assert dec["hold_wrench_mse_force_n2"] > 0
+    assert saved["heldout_seeds"] == {t: [9] for t in TASKS} and saved["windows_evaluated"] == 12
+    assert "git_commit" in saved["provenance"] and saved["config"]["stage"] == "action"
+    assert len(saved["pngs"]) == 2 and all(Path(p).is_file() for p in saved["pngs"])
+    # Decoder-only (ablations share the video model): the same decoder numbers, paired noise.
+    only = evaluate_run(opts(tmp, "action"), out_path=tmp / "dec_only.json", max_windows=12, world_model=False)
+    assert only["world_model"] == {} and only["decoder"]["action_mse_per_dim"] == dec["action_mse_per_dim"]
+
+
+def test_the_cli_names_the_missing_previous_stage(tmp_path, capsys):
+    from fawam.train.cli_args import main
+
+    write_synthetic_store(tmp_path / "store", seeds=(0, 9), frames=12)
+    code = main(["--stage", "action", "--preset", "tiny", "--data", str(tmp_path / "store"), "--out",
+                 str(tmp_path / "run"), "--no-progress", "--threads", "1"])
+    assert code == 2
+    assert "needs the 'video' stage's checkpoint" in capsys.readouterr().err
