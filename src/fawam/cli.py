@@ -46,8 +46,18 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    from fawam.collect import run_from_args
+    if args.interventions:
+        from fawam.collect_interventions import run_from_args
+    else:
+        from fawam.collect import run_from_args
+    return run_from_args(args)
 
+
+def _cmd_train(args) -> int:
+    if args.stage == "residual":
+        from fawam.train.residual import run_from_args
+    else:
+        from fawam.train.cli_args import run_from_args
     return run_from_args(args)
 
 
@@ -81,11 +91,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="outputs/demo")
     s.set_defaults(func=_cmd_demo)
 
-    s = sub.add_parser("collect", help="collect scripted-expert demonstrations into the episode store")
-    from fawam.collect import add_arguments
+    s = sub.add_parser("collect", help="collect scripted-expert demonstrations (or, with --interventions, "
+                                       "policy rollouts corrected by the simulated operator) into an episode store")
+    from fawam.collect import add_arguments as add_collect_arguments
+    from fawam.collect_interventions import add_arguments as add_intervention_arguments
 
-    add_arguments(s)
+    add_collect_arguments(s)
+    add_intervention_arguments(s)
     s.set_defaults(func=_cmd_collect)
+
+    s = sub.add_parser("train", help="train a stage of FAWAM: ae (0), video (1), action (2), residual (3); "
+                                     "--evaluate for held-out metrics")
+    from fawam.train.cli_args import add_arguments as add_train_arguments
+    from fawam.train.config import STAGES
+    from fawam.train.residual import add_arguments as add_residual_arguments
+
+    add_train_arguments(s)
+    add_residual_arguments(s)
+    for action in s._actions:  # one --stage for both trainers
+        if action.dest == "stage":
+            action.choices = (*STAGES, "residual")
+            action.help = "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector)"
+    s.set_defaults(func=_cmd_train)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")
     s.add_argument("episode", help="an episode directory of the store")
