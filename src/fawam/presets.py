@@ -56,9 +56,10 @@ TRAIN_PRESETS = {
         video=StageConfig(steps=30, batch_size=8, lr=1e-3, warmup_steps=5, log_every=1, ckpt_every=10),
         action=StageConfig(steps=30, batch_size=8, lr=1e-3, warmup_steps=5, log_every=1, ckpt_every=10),
         action_steps=4, video_steps=4),
-    # Sized from benchmarks/bench_train.py on the shared 2-core machine (one thread per process:
-    # autoencoder ~27 images/s, video ~34 samples/s, action ~70 samples/s): about 6 + 4 (image pool
-    # and latent cache) + 14 + 12 minutes with one process, less with two (benchmarks/train_small.sh).
+    # Sized from benchmarks/bench_train.py on the shared 2-core machine (one process, one thread:
+    # autoencoder ~29 images/s, video ~34 samples/s, action ~66 samples/s). Measured with
+    # benchmarks/train_small.sh (two gloo processes of one thread, 324 training episodes of 4 tasks):
+    # ae 347 s (incl. image pool and latent cache), video 771 s, action 674 s = 29.9 min.
     "small": TrainPreset(
         ae=StageConfig(steps=600, batch_size=16, lr=1e-3, warmup_steps=50, betas=(0.9, 0.999), weight_decay=0.0,
                        log_every=10, ckpt_every=200, ae_frame_stride=12),

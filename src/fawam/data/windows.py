@@ -25,7 +25,10 @@ Choices the paper leaves open (SPEC 5), made here and saved with every checkpoin
   what the decoder must actually choose (how far to press, where to move next). The pressing
   depth is still explicit: the expert commands a target below the surface and the delta carries
   it. Rotations are Euler angles and are differenced component-wise (their excursions are a few
-  degrees). `absolute` is kept as an option; benchmarks compare the two.
+  degrees). `absolute` is kept as an option (`--action-repr absolute`). Measured at the small
+  preset, same stages 0-1, same steps, 240 held-out windows with paired noise
+  (benchmarks/bench_world_model.py): position RMSE 6.5 mm with delta vs 8.6 mm absolute,
+  rotation MSE 3.2e-4 vs 4.5e-4 rad^2 (wrench MSE 1.24 vs 1.07 N^2, slightly better absolute).
 - Memory stride = the policy's call period (30 frames = one chunk): at inference the policy's K
   memory frames are the observations of its own current and previous K-1 calls, so training uses
   the same spacing. Future stride = T // H, so the H future frames tile the chunk (15, 30 at the

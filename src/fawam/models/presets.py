@@ -2,7 +2,9 @@
 
 tiny:  tests and smoke runs, milliseconds per step on one CPU thread.
 small: the CPU reproduction; one chunk (video features once + 10 action flow steps) must take
-       <= 100 ms at batch 1 on 1-2 threads (measured by benchmarks/bench_models.py).
+       <= 100 ms at batch 1 (policy level, incl. image encoding and normalisation: measured
+       45.7 ms median at one thread by benchmarks/bench_policy.py), and stages 0-2 must train in
+       <= 45 min on the shared 2 cores (benchmarks/train_small.sh: 29.9 min).
 paper: GPU scale (GE-like widths; paper resolution 192 x 256, Appendix).
 """
 
