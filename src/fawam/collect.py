@@ -325,9 +325,15 @@ def run_from_args(args: argparse.Namespace) -> int:
                                       progress=not args.no_progress)
             if summaries[task]["interrupted"]:
                 break
+    return report_summaries(summaries, args)
+
+
+def report_summaries(summaries: dict, args: argparse.Namespace, fmt=None) -> int:
+    """Print (if the progress bar did not) and save the per-task summaries; the exit status:
+    130 when interrupted, 1 when an episode failed with an error, else 0."""
     if args.no_progress:  # with progress on, collect() printed each summary already
         for s in summaries.values():
-            print(format_summary(s))
+            print((fmt or format_summary)(s))
     if args.json:
         Path(args.json).write_text(json.dumps(summaries, indent=1))
     if any(s["interrupted"] for s in summaries.values()):

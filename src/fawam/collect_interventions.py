@@ -438,14 +438,9 @@ def run_from_args(args: argparse.Namespace) -> int:
                                                 progress=not args.no_progress)
         if summaries[task]["interrupted"]:
             break
-    if args.no_progress:
-        for s in summaries.values():
-            print(format_summary(s))
-    if args.json:
-        Path(args.json).write_text(json.dumps(summaries, indent=1))
-    if any(s["interrupted"] for s in summaries.values()):
-        return 130
-    return 1 if any(s["errors"] for s in summaries.values()) else 0
+    from fawam.collect import report_summaries
+
+    return report_summaries(summaries, args, fmt=format_summary)
 
 
 def main(argv=None) -> int:
