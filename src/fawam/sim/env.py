@@ -116,6 +116,8 @@ class ContactTaskEnv(gym.Env):
     perturbation_time_range_s: tuple[float, float] = (4.0, 8.0)
     perturbation_duration_s: float = 0.5
     max_force_n: float = 60.0
+    jam_force_n: float = np.inf      # the tool jams when its force on the task object stays above
+    jam_time_s: float = 0.25         # this for this long (the task reports it via track_jam)
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
     workspace_hi = np.array([0.3, 0.3, 0.4, 0.6, 0.6, 0.6])
     home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
@@ -148,6 +150,10 @@ class ContactTaskEnv(gym.Env):
 
     def progress(self) -> float:
         return 0.0
+
+    def track_jam(self, object_force_n: float) -> None:
+        """Feed the tool-object normal force of this wrench tick to the common jam rule."""
+        self._jam_s = self._jam_s + 1.0 / WRENCH_HZ if object_force_n > self.jam_force_n else 0.0
 
     def geometry(self) -> dict:
         """Privileged geometry (true values) for the scripted experts and the operator."""
@@ -299,6 +305,7 @@ class ContactTaskEnv(gym.Env):
             variation[k] = float(v)
         self.variation, self.perturbation = variation, perturbation
         self._perturb_frac = 0.0
+        self._jam_s = 0.0
 
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
@@ -385,6 +392,8 @@ class ContactTaskEnv(gym.Env):
         self._wrench_hist[-1] = filt
         self.task_tick(contact_n)
         self._check_common(contact_n)
+        if not self.episode_over and self._jam_s >= self.jam_time_s:
+            self._done_reason = "jammed"
         if not self.episode_over:
             self._success, self._done_reason = self.task_status()
         self._tick_contacts = None

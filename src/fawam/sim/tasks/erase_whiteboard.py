@@ -98,7 +98,6 @@ class EraseWhiteboardEnv(ContactTaskEnv):
         self._set_board(variation["inclination_rad"], variation["height_m"])
         self.ink = np.ones(len(self.cells_xy))
         self.model.geom_rgba[self._cell_geoms] = INK_RGBA
-        self._jam_s = 0.0
 
     def apply_perturbation(self, frac):
         theta = self.variation["inclination_rad"] + frac * self.perturbation["delta_inclination_rad"]
@@ -111,7 +110,7 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     def task_tick(self, contact_n):
         dt = 1.0 / 120.0
         board_n, _ = self.contact_force(self._board_geom)
-        self._jam_s = self._jam_s + dt if board_n > self.jam_force_n else 0.0
+        self.track_jam(board_n)
         lo, hi = self.force_band_n
         if not lo <= board_n <= hi:
             return
@@ -138,8 +137,6 @@ class EraseWhiteboardEnv(ContactTaskEnv):
         return float(np.mean(self.ink <= 0.0))
 
     def task_status(self):
-        if self._jam_s >= self.jam_time_s:
-            return False, "jammed"
         return self.progress() >= self.success_fraction, None
 
     def geometry(self):

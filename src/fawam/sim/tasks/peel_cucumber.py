@@ -117,7 +117,6 @@ class PeelCucumberEnv(ContactTaskEnv):
         self._set_table(variation["height_m"])
         self.skin = np.ones(len(TILES_X))
         self.model.geom_rgba[self._tile_geoms] = SKIN_RGBA
-        self._jam_s = 0.0
 
     def apply_perturbation(self, frac):
         self._set_table(self.variation["height_m"] + frac * self.perturbation["delta_height_m"])
@@ -126,7 +125,7 @@ class PeelCucumberEnv(ContactTaskEnv):
     def task_tick(self, contact_n):
         dt = 1.0 / 120.0
         cuke_n, _ = self.contact_force(self._cuke_geom)
-        self._jam_s = self._jam_s + dt if cuke_n > self.jam_force_n else 0.0
+        self.track_jam(cuke_n)
         lo, hi = self.force_band_n
         if not lo <= cuke_n <= hi:
             return
@@ -148,8 +147,6 @@ class PeelCucumberEnv(ContactTaskEnv):
         return float(np.mean(self.skin <= 0.0))
 
     def task_status(self):
-        if self._jam_s >= self.jam_time_s:
-            return False, "jammed"
         return bool(np.all(self.skin <= 0.0)), None
 
     def geometry(self):

@@ -160,7 +160,6 @@ class PivotBoxEnv(ContactTaskEnv):
         self.model.geom_rgba[self._mark_geom] = MARK_LYING_RGBA
         self._max_angle = 0.0
         self._hold_s = 0.0
-        self._jam_s = 0.0
         self._reached_stop = False
         self._edge_gap = 0.0
         self._shove_from_y = None
@@ -200,7 +199,7 @@ class PivotBoxEnv(ContactTaskEnv):
         frac = float(np.clip(angle / (np.pi / 2), 0.0, 1.0))
         self.model.geom_rgba[self._mark_geom] = (1 - frac) * MARK_LYING_RGBA + frac * MARK_UPRIGHT_RGBA
         box_n, _ = self.contact_force(self._box_geom)
-        self._jam_s = self._jam_s + dt if box_n > self.jam_force_n else 0.0
+        self.track_jam(box_n)
         edge_gap = self.pivot_edge()[0] - self.stop_x
         self._reached_stop |= edge_gap < 0.004
         R = self.box_rotation()
@@ -214,8 +213,6 @@ class PivotBoxEnv(ContactTaskEnv):
         return float(np.clip(self.box_angle() / (np.pi / 2), 0.0, 1.0))
 
     def task_status(self):
-        if self._jam_s >= self.jam_time_s:
-            return False, "jammed"
         angle = self.box_angle()
         R = self.box_rotation()
         # arctan2 wraps past 180 degrees: a box lying on its back reads about -180.

@@ -143,7 +143,6 @@ class WipeVaseEnv(ContactTaskEnv):
         self._set_vase(variation["inclination_rad"])
         self.dirt = np.ones(len(self.cells_xphi))
         self.model.geom_rgba[self._cell_geoms] = DIRT_RGBA
-        self._jam_s = 0.0
 
     def apply_perturbation(self, frac):
         # Raise the tail end by frac * delta: a rotation about the head pivot.
@@ -159,7 +158,7 @@ class WipeVaseEnv(ContactTaskEnv):
     def task_tick(self, contact_n):
         dt = 1.0 / 120.0
         # The sponge-vase pair is the only tool contact, so the total is the vase force.
-        self._jam_s = self._jam_s + dt if contact_n > self.jam_force_n else 0.0
+        self.track_jam(contact_n)
         lo, hi = self.force_band_n
         if not lo <= contact_n <= hi:
             return
@@ -188,8 +187,6 @@ class WipeVaseEnv(ContactTaskEnv):
         return float(np.mean(self.dirt <= 0.0))
 
     def task_status(self):
-        if self._jam_s >= self.jam_time_s:
-            return False, "jammed"
         return self.progress() >= self.success_fraction, None
 
     def geometry(self):
