@@ -70,6 +70,11 @@ def rot_y(theta: float) -> np.ndarray:
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
+def quat_y(theta: float) -> np.ndarray:
+    """MuJoCo (w, x, y, z) quaternion of rot_y(theta)."""
+    return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
+
+
 def mat_to_euler_xyz(R: np.ndarray) -> np.ndarray:
     """Hinge angles (a, b, c) with R = Rx(a) Ry(b) Rz(c): the inverse of euler_xyz_to_mat."""
     b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))

@@ -12,7 +12,7 @@ import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
-from fawam.sim.robot import ToolSpec, rot_y
+from fawam.sim.robot import ToolSpec, quat_y, rot_y
 
 BOARD_CENTER = np.array([0.0, 0.0, 0.08])
 BOARD_HALF = (0.20, 0.15, 0.01)
@@ -24,10 +24,6 @@ INK_RGBA = np.array([0.1, 0.2, 0.8, 1.0])
 BOARD_RGBA = np.array([0.96, 0.96, 0.96, 1.0])
 ERASER_DROP_M = 0.05       # eraser centre below the wrist
 TOOL_LEN_M = ERASER_DROP_M + ERASER_HALF[2]  # wrist to eraser face
-
-
-def quat_y(theta: float) -> np.ndarray:
-    return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
 
 
 class EraseWhiteboardEnv(ContactTaskEnv):

@@ -34,7 +34,7 @@ import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
-from fawam.sim.robot import ToolSpec, mat_to_euler_xyz, rot_x, rot_y
+from fawam.sim.robot import ToolSpec, mat_to_euler_xyz, quat_y, rot_x, rot_y
 
 PIVOT = np.array([-0.15, 0.0, 0.15])   # head pivot on the vase axis, world
 PIVOT_TO_CENTER_M = 0.15               # pivot to the body centre along the axis
@@ -134,7 +134,7 @@ class WipeVaseEnv(ContactTaskEnv):
         R = vase_rotation(theta)
         self._vase_R, self._vase_center = R, PIVOT + R[:, 0] * PIVOT_TO_CENTER_M
         self.data.mocap_pos[self._vase_mocap] = PIVOT
-        self.data.mocap_quat[self._vase_mocap] = np.array([np.cos(-theta / 2), 0.0, np.sin(-theta / 2), 0.0])
+        self.data.mocap_quat[self._vase_mocap] = quat_y(-theta)
         # The tail stand carries the body's tail end from below.
         under_tail = PIVOT + R @ np.array([PIVOT_TO_CENTER_M + BODY_HALF_LEN_M, 0.0, -VASE_RADIUS_M])
         self.data.mocap_pos[self._stand_mocap] = under_tail
