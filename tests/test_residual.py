@@ -19,8 +19,8 @@ from fawam.models.presets import get_preset as model_preset
 from fawam.models.residual import Corrector, CorrectorFeed, ResidualConfig, ResidualCorrector, upcoming
 from fawam.policies.checkpoint import save_pretrained, weights_id
 from fawam.sim import make_env
-from fawam.train.residual import (BalancedBatches, ResidualTrainConfig, episode_samples, load_force_encoder,
-                                  train_residual)
+from fawam.train.data import BalancedBatches
+from fawam.train.residual import ResidualTrainConfig, episode_samples, load_force_encoder, train_residual
 
 SMALL_FORCE = ForceEncoderConfig(hidden_dim=32, out_dim=16)
 

@@ -1,7 +1,8 @@
-"""Training data for the three stages, and the step-indexed batches that make runs reproducible.
+"""Training data for the stages, and the step-indexed batches that make runs reproducible.
 
 Every global batch is a pure function of (seed, step): `GlobalBatches.indices(step)` walks a
-seeded permutation of the windows epoch by epoch, and `sample_seeds(seed, step, B)` gives each
+seeded permutation of the windows epoch by epoch (stages 0-2), `BalancedBatches.indices(step)`
+draws as many intervention as non-intervention samples (stage 3), and `sample_seeds(seed, step, B)` gives each
 sample of the batch its own noise seed. Each process takes its slice of the global batch, and
 draws flow time and noise from its samples' own seeds, so
 
@@ -11,10 +12,13 @@ draws flow time and noise from its samples' own seeds, so
   test compares the curves), without depending on the pickled state of a DataLoader.
 
 The data sit in memory: stage 0 a pool of uint8 frames (every `ae_frame_stride`-th frame of each
-view), stages 1-2 the cached latents (memory-mapped float16) plus each episode's timeline.
+view), stages 1-2 the cached latents (memory-mapped float16) plus each episode's timeline,
+stage 3 the corrector's precomputed, normalised inputs (`TensorSet`).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import torch
@@ -51,6 +55,49 @@ class GlobalBatches:
         return step * self.batch_size / self.n
 
 
+class BalancedBatches:
+    """Batch `step` = `per_class` intervention + `per_class` non-intervention sample indices.
+
+    Each class is an endless stream of seeded permutations of its indices (a sample is not seen
+    twice before every sample of its class was seen once); the batch is a pure function of
+    (seed, step), so a resumed run draws the batches the uninterrupted run would have. An epoch
+    is as many batches as the samples fill (capped by `max_steps_per_epoch` when > 0)."""
+
+    def __init__(self, gate: np.ndarray, per_class: int = 64, seed: int = 0, max_steps_per_epoch: int = 0):
+        gate = np.asarray(gate)
+        self.pos = np.flatnonzero(gate > 0.5)
+        self.neg = np.flatnonzero(gate <= 0.5)
+        if len(self.pos) == 0 or len(self.neg) == 0:
+            raise ValueError(f"balanced batches need both classes: {len(self.pos)} intervention and "
+                             f"{len(self.neg)} non-intervention samples")
+        self.per_class, self.seed, self.max_steps_per_epoch = int(per_class), int(seed), int(max_steps_per_epoch)
+
+    def steps_per_epoch(self) -> int:
+        n = max(1, math.ceil((len(self.pos) + len(self.neg)) / (2 * self.per_class)))
+        return min(n, self.max_steps_per_epoch) if self.max_steps_per_epoch > 0 else n
+
+    def _take(self, idx: np.ndarray, cls: int, step: int) -> np.ndarray:
+        n, k = len(idx), self.per_class
+        pos = step * k + np.arange(k)                        # positions in the class's stream
+        cycles, offs = pos // n, pos % n
+        out = np.empty(k, np.int64)
+        for c in np.unique(cycles):
+            perm = np.random.default_rng([self.seed, cls, int(c)]).permutation(n)
+            out[cycles == c] = idx[perm[offs[cycles == c]]]
+        return out
+
+    def batch(self, step: int) -> tuple[np.ndarray, np.ndarray]:
+        """(intervention indices [per_class], non-intervention indices [per_class])."""
+        return self._take(self.pos, 1, step), self._take(self.neg, 0, step)
+
+    def indices(self, step: int) -> np.ndarray:
+        """The global batch [2 * per_class]: the intervention samples, then the others."""
+        return np.concatenate(self.batch(step))
+
+    def epoch(self, step: int) -> float:
+        return step / self.steps_per_epoch()
+
+
 def sample_seeds(seed: int, step: int, batch_size: int) -> np.ndarray:
     """One noise seed per sample of the global batch of `step`."""
     return np.random.default_rng([int(seed), int(step), 7]).integers(0, 2**62, batch_size, dtype=np.int64)
@@ -67,6 +114,25 @@ def per_sample_draws(seeds: torch.Tensor, shapes: list, alpha_dist: str = "unifo
         for i, shape in enumerate(shapes):
             out[i].append(sample_alpha(1, g, alpha_dist)[0] if shape == "alpha" else torch.randn(shape, generator=g))
     return [torch.stack(x) for x in out]
+
+
+# ---- stage 3: precomputed tensors -----------------------------------------------------------------
+
+class TensorSet:
+    """Named tensors with one row per sample; `collate(idx)` -> those rows."""
+
+    def __init__(self, tensors: dict[str, torch.Tensor]):
+        sizes = {len(v) for v in tensors.values()}
+        if len(sizes) != 1:
+            raise ValueError(f"tensors disagree on the number of samples: { {k: len(v) for k, v in tensors.items()} }")
+        self.tensors = tensors
+
+    def __len__(self) -> int:
+        return len(next(iter(self.tensors.values())))
+
+    def collate(self, idx) -> dict:
+        i = torch.as_tensor(np.asarray(idx))
+        return {k: v[i] for k, v in self.tensors.items()}
 
 
 # ---- stage 0: image pool ------------------------------------------------------------------------

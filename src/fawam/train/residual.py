@@ -12,32 +12,32 @@ tracking error of the last H_e executed steps, zero before the episode's first s
 operator's gate at that frame; target: the operator's residuals of the next H_r steps (steps
 past the episode end are masked). Held out: episodes whose seed % 10 == 9 (as the world model's).
 
-Training (Appendix): balanced batches of 64 intervention + 64 non-intervention samples, loss
-MSE + lambda_gate * BCE (lambda_gate = 1), AdamW lr 3e-4, betas (0.9, 0.999), eps 1e-8, weight
-decay 1e-6, 500 epochs (one epoch = as many batches as the training set fills, every sample seen
-once on average; each class is drawn from its own seeded permutation stream, so a batch is a
-function of (seed, step) and a resumed run repeats the uninterrupted one). The force encoder is
-frozen: c_t is computed once for every sample before training (it cannot change), which is what
-makes 500 epochs affordable on 2 CPU cores.
+Training (Appendix) runs on the one trainer (fawam.train.trainer) as a stage: balanced batches
+of 64 intervention + 64 non-intervention samples (fawam.train.data.BalancedBatches, a function of
+(seed, step), so a resumed run repeats the uninterrupted one), loss MSE + lambda_gate * BCE
+(lambda_gate = 1), AdamW lr 3e-4, betas (0.9, 0.999), eps 1e-8, weight decay 1e-6 (on the weight
+matrices, as for every stage), 500 epochs; one epoch = as many batches as the training set fills
+(every sample seen once on average), so the trainer runs epochs * steps_per_epoch steps and
+writes a metrics row per epoch. The force encoder is frozen: c_t is computed once for every
+sample before training (it cannot change), which is what makes 500 epochs affordable on 2 CPU cores.
 
 The force encoder comes from a stage-2 checkpoint (`--force-encoder runs/small/action/final`: its
-`action.force_encoder.*` weights and its `wrench` statistics, the encoder's input normalisation);
+`action.force_encoder.*` weights, loaded under that prefix, and its `wrench` statistics, the encoder's input normalisation);
 without one a freshly initialised encoder is frozen instead (until the world model is trained).
 
-Run directory: run.json, metrics.csv (epoch, step, loss, mse, bce, val_loss, val_mse, val_bce,
-val_gate_acc, val_gate_precision, val_gate_recall, lr, elapsed_s), checkpoints/epoch_NNNN/
-(config.json, model.safetensors, normalizer.json, training_state/), checkpoints/latest, final/.
-A killed run continues from its last checkpoint when the same command runs again.
+Run directory: the trainer's (run.json, metrics.csv, checkpoints/step_NNNNNNN/, checkpoints/latest,
+final/ with the module "corrector"); metrics.csv has the epoch means of loss, mse and bce and,
+every `eval_every_epochs`, the held-out val_loss, val_mse, val_bce and the gate's accuracy,
+precision and recall at tau = 0.8. A killed run continues from its last checkpoint when the same
+command runs again (more epochs may be asked for).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import functools
 import json
-import math
 import os
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -45,20 +45,24 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn as nn
 
 from fawam.data.normalize import Normalizer, Stats
 from fawam.data.store import EpisodeStore, load_episode, read_meta
 from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
-from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
-                                       read_normalizer, save_pretrained, weights_id)
+from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
+from fawam.train.config import StageConfig
+from fawam.train.data import BalancedBatches, TensorSet
+from fawam.train.stages import Stage
+from fawam.train.trainer import run_stage
 
 STAGE = "residual"
-STATE_DIR = "training_state"
-ENCODER_PREFIX = "action.force_encoder."     # where a stage-2 checkpoint keeps Enc_f
+ENCODER_PREFIX = "action.force_encoder"      # where a stage-2 checkpoint keeps Enc_f
 RESIDUAL_EPOCHS = {"tiny": 3, "small": 500, "paper": 500}
 TAU_REPORT = 0.8                             # gate metrics at the paper's threshold
+VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precision", "val_gate_recall")
 
 
 @dataclass
@@ -87,6 +91,17 @@ class ResidualTrainConfig:
         d = asdict(self)
         d["betas"] = list(self.betas)
         return d
+
+    def stage_config(self, steps_per_epoch: int) -> StageConfig:
+        """The trainer's configuration: epochs become steps, one metrics row per epoch, constant LR,
+        no gradient clipping (the Appendix names none for the corrector)."""
+        spe = int(steps_per_epoch)
+        cfg = StageConfig(steps=self.epochs * spe, batch_size=2 * self.per_class, lr=self.lr, warmup_steps=0,
+                          betas=tuple(self.betas), eps=self.eps, weight_decay=self.weight_decay, grad_clip=0.0,
+                          log_every=spe, ckpt_every=self.ckpt_every_epochs * spe, keep_checkpoints=2,
+                          eval_every=self.eval_every_epochs * spe, seed=self.seed)
+        cfg.validate()
+        return cfg
 
 
 # ---- samples ---------------------------------------------------------------------------------------
@@ -230,42 +245,6 @@ def normalized_tensors(s: Samples, n: Normalizer, config: ResidualConfig, encode
     return out
 
 
-# ---- balanced batches ------------------------------------------------------------------------------
-
-class BalancedBatches:
-    """Batch `step` = `per_class` intervention + `per_class` non-intervention sample indices.
-
-    Each class is an endless stream of seeded permutations of its indices (a sample is not seen
-    twice before every sample of its class was seen once); the batch is a pure function of
-    (seed, step), so a resumed run draws the batches the uninterrupted run would have."""
-
-    def __init__(self, gate: np.ndarray, per_class: int = 64, seed: int = 0):
-        gate = np.asarray(gate)
-        self.pos = np.flatnonzero(gate > 0.5)
-        self.neg = np.flatnonzero(gate <= 0.5)
-        if len(self.pos) == 0 or len(self.neg) == 0:
-            raise ValueError(f"balanced batches need both classes: {len(self.pos)} intervention and "
-                             f"{len(self.neg)} non-intervention samples")
-        self.per_class, self.seed = int(per_class), int(seed)
-
-    def steps_per_epoch(self) -> int:
-        return max(1, math.ceil((len(self.pos) + len(self.neg)) / (2 * self.per_class)))
-
-    def _take(self, idx: np.ndarray, cls: int, step: int) -> np.ndarray:
-        n, k = len(idx), self.per_class
-        pos = step * k + np.arange(k)                        # positions in the class's stream
-        cycles, offs = pos // n, pos % n
-        out = np.empty(k, np.int64)
-        for c in np.unique(cycles):
-            perm = np.random.default_rng([self.seed, cls, int(c)]).permutation(n)
-            out[cycles == c] = idx[perm[offs[cycles == c]]]
-        return out
-
-    def batch(self, step: int) -> tuple[np.ndarray, np.ndarray]:
-        """(intervention indices [per_class], non-intervention indices [per_class])."""
-        return self._take(self.pos, 1, step), self._take(self.neg, 0, step)
-
-
 # ---- the force encoder -----------------------------------------------------------------------------
 
 def load_force_encoder(source, default_config: ForceEncoderConfig) -> tuple[ForceEncoder, Stats | None, dict]:
@@ -275,8 +254,6 @@ def load_force_encoder(source, default_config: ForceEncoderConfig) -> tuple[Forc
         torch.manual_seed(0)             # a fresh encoder is the same one every time (seeded init)
         enc = ForceEncoder(default_config)
         return enc.requires_grad_(False).eval(), None, {"source": "fresh", "weights": weights_id(enc.state_dict())}
-    from safetensors.torch import load_file
-
     directory = Path(source)
     config = read_config(directory)
     try:
@@ -286,12 +263,8 @@ def load_force_encoder(source, default_config: ForceEncoderConfig) -> tuple[Forc
         raise CheckpointMismatchError(f"{directory}/config.json describes no action decoder force encoder ({e})") from e
     if not uses_force:
         raise CheckpointMismatchError(f"{directory} was trained without force observations ('Obs' off): no encoder")
-    tensors = {k[len(ENCODER_PREFIX):]: v for k, v in load_file(str(directory / "model.safetensors")).items()
-               if k.startswith(ENCODER_PREFIX)}
-    if not tensors:
-        raise CheckpointMismatchError(f"{directory}/model.safetensors holds no {ENCODER_PREFIX}* tensors")
     enc = ForceEncoder(force_cfg)
-    enc.load_state_dict(tensors, strict=True)
+    load_modules(directory, {ENCODER_PREFIX: enc})
     norm = read_normalizer(directory)
     if norm is None or "wrench" not in norm:
         raise CheckpointMismatchError(f"{directory} has no 'wrench' statistics: the encoder's input normalisation")
@@ -299,35 +272,45 @@ def load_force_encoder(source, default_config: ForceEncoderConfig) -> tuple[Forc
             {"source": str(directory), "weights": weights_id(enc.state_dict())})
 
 
-# ---- training --------------------------------------------------------------------------------------
+# ---- the stage on the trainer ----------------------------------------------------------------------
 
-METRIC_KEYS = ("epoch", "step", "loss", "mse", "bce", "val_loss", "val_mse", "val_bce", "val_gate_acc",
-               "val_gate_precision", "val_gate_recall", "lr", "elapsed_s")
+class CorrectorTrain(nn.Module):
+    """What the trainer optimises: the corrector on a batch of precomputed inputs -> its loss."""
+
+    def __init__(self, corrector: ResidualCorrector, lambda_gate: float):
+        super().__init__()
+        self.model, self.lambda_gate = corrector, float(lambda_gate)
+
+    def forward(self, batch):
+        res, logit = _outputs(self.model, batch)
+        return corrector_loss(res, logit, batch["residual"], batch["gate"], batch["mask"], self.lambda_gate)
 
 
-def _git_commit():
-    from fawam.data.store import provenance
-
-    p = provenance()
-    return p.get("git_commit"), p.get("git_dirty")
+def _outputs(model: ResidualCorrector, b: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """(residual [B, H_r, 6], gate logit [B]) of a batch of precomputed, normalised inputs."""
+    return model(b["proprio"], b["base_delta"], pred_wrench=b.get("pred_wrench"),
+                 wrench_error=b.get("wrench_error"), c_t=b["c_t"])
 
 
 @torch.no_grad()
-def evaluate(model: ResidualCorrector, data: dict, lambda_gate: float, batch: int = 4096) -> dict:
-    """Loss terms and the gate's accuracy, precision and recall at tau = 0.8 over a whole set."""
+def evaluate(model: ResidualCorrector, data: dict | None, lambda_gate: float, batch: int = 4096) -> dict:
+    """Loss terms and the gate's accuracy, precision and recall at tau = 0.8 over a whole set
+    ({} without one)."""
+    if data is None:
+        return {}
     model.eval()
+    device = next(model.parameters()).device
     n = len(data["gate"])
     sums = {"mse": 0.0, "bce": 0.0}
     logits = []
     for i in range(0, n, batch):
-        b = {k: v[i:i + batch] for k, v in data.items()}
-        res, logit = model(b["proprio"], b["base_delta"], pred_wrench=b.get("pred_wrench"),
-                           wrench_error=b.get("wrench_error"), c_t=b["c_t"])
+        b = {k: v[i:i + batch].to(device) for k, v in data.items()}
+        res, logit = _outputs(model, b)
         out = corrector_loss(res, logit, b["residual"], b["gate"], b["mask"], lambda_gate)
         for k in sums:
-            sums[k] += float(out[k]) * len(b["gate"])
+            sums[k] += float(out[k]) * len(logit)
         logits.append(logit)
-    g = torch.sigmoid(torch.cat(logits)) > TAU_REPORT
+    g = torch.sigmoid(torch.cat(logits)).cpu() > TAU_REPORT
     y = data["gate"] > 0.5
     tp = int((g & y).sum())
     out = {"val_mse": sums["mse"] / n, "val_bce": sums["bce"] / n, "val_gate_acc": float((g == y).float().mean()),
@@ -337,26 +320,15 @@ def evaluate(model: ResidualCorrector, data: dict, lambda_gate: float, batch: in
     return out
 
 
-def _latest(run_dir: Path) -> Path | None:
-    pointer = run_dir / "checkpoints" / "latest"
-    if not pointer.is_file():
-        return None
-    path = run_dir / "checkpoints" / pointer.read_text().strip()
-    return path if (path / STATE_DIR / "trainer_state.json").is_file() else None
-
-
-def train_residual(data_root, out_dir, model_config: ResidualConfig | None = None,
-                   train_config: ResidualTrainConfig | None = None, force_encoder=None, tasks=None,
-                   resume: bool = True, progress: bool = True) -> dict:
-    """Train a corrector on the intervention episodes under `data_root` into the run directory
-    `out_dir`; returns a summary (final metrics, checkpoint path). `force_encoder`: a stage-2
-    checkpoint directory, "fresh"/None, or a ForceEncoder module (used frozen as given)."""
+def residual_stage(data_root, model_config: ResidualConfig | None = None,
+                   train_config: ResidualTrainConfig | None = None, force_encoder=None, tasks=None) -> Stage:
+    """Stage 3 for the trainer: the corrector over the intervention episodes under `data_root`.
+    `force_encoder`: a stage-2 checkpoint directory, "fresh"/None, or a ForceEncoder module (used
+    frozen as given)."""
     mc = model_config or ResidualConfig()
     tc = train_config or ResidualTrainConfig()
     mc.validate()
     tc.validate()
-    run_dir = Path(out_dir)
-    t0 = time.perf_counter()
     if isinstance(force_encoder, ForceEncoder):
         encoder, wrench_stats = force_encoder.requires_grad_(False).eval(), None
         enc_info = {"source": "module", "weights": weights_id(encoder.state_dict())}
@@ -366,121 +338,38 @@ def train_residual(data_root, out_dir, model_config: ResidualConfig | None = Non
         mc.force = encoder.config            # the encoder decides c_t's size
     train_s, held_s = load_samples(data_root, mc, tasks, tc.heldout_every)
     normalizer = fit_normalizer(train_s, mc, wrench_stats)
-    commit, dirty = _git_commit()
+    n_pos = int((train_s.gate > 0.5).sum())
     config = {"stage": STAGE, "model": mc.to_dict(), "train": tc.to_dict(), "force_encoder": enc_info,
               "data": {"root": [str(r) for r in _roots(data_root)], "tasks": sorted({e["task"] for e in train_s.episodes}),
                        "train_episodes": len(train_s.episodes), "heldout_episodes": len(held_s.episodes) if held_s else 0,
-                       "train_samples": len(train_s), "train_intervention_samples": int((train_s.gate > 0.5).sum()),
+                       "train_samples": len(train_s), "train_intervention_samples": n_pos,
                        "train_seeds": sorted(e["seed"] for e in train_s.episodes)},
-              "norm_names": list(norm_names(mc)), "git_commit": commit, "git_dirty": dirty}
-    ignored = ("train.epochs", "train.ckpt_every_epochs", "train.eval_every_epochs", "git_commit", "git_dirty")
-
+              "norm_names": list(norm_names(mc))}
     torch.manual_seed(tc.seed)
     model = ResidualCorrector(mc, encoder)
-    opt = torch.optim.AdamW(model.trainable_parameters(), lr=tc.lr, betas=tuple(tc.betas), eps=tc.eps,
-                            weight_decay=tc.weight_decay)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    run_json = run_dir / "run.json"
-    latest = _latest(run_dir)
-    if run_json.is_file() and latest is not None:
-        if not resume:
-            raise ValueError(f"{run_dir} already holds a run; resume it or pick another --out / --run-name")
-        diffs = config_differences(json.loads(run_json.read_text()), config, ignored)
-        if diffs:
-            raise CheckpointMismatchError(f"{run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
-                                          "refusing to resume it")
-    run_json.write_text(json.dumps(config, indent=1))
-    data = normalized_tensors(train_s, normalizer, mc, encoder)
+    # c_t is computed once per sample: the encoder is frozen, so it cannot change during training.
+    train_data = TensorSet(normalized_tensors(train_s, normalizer, mc, encoder))
     val = normalized_tensors(held_s, normalizer, mc, encoder) if held_s else None
-    batches = BalancedBatches(train_s.gate, tc.per_class, tc.seed)
+    batches = BalancedBatches(train_s.gate, tc.per_class, tc.seed, tc.max_steps_per_epoch)
     spe = batches.steps_per_epoch()
-    if tc.max_steps_per_epoch:
-        spe = min(spe, tc.max_steps_per_epoch)
-    epoch, step = 0, 0
-    metrics_path = run_dir / "metrics.csv"
-    if latest is not None and resume:
-        load_modules(latest, {"corrector": model})
-        state = json.loads((latest / STATE_DIR / "trainer_state.json").read_text())
-        opt.load_state_dict(torch.load(latest / STATE_DIR / "optimizer.pt", weights_only=True))
-        torch.set_rng_state(torch.load(latest / STATE_DIR / "rng.pt", weights_only=True))
-        epoch, step = int(state["epoch"]), int(state["step"])
-        _truncate_metrics(metrics_path, step)
-    elif metrics_path.exists():
-        metrics_path.unlink()
-
-    def save(directory: Path, with_state: bool) -> Path:
-        def write_state(sdir: Path):
-            sdir.mkdir()
-            torch.save(opt.state_dict(), sdir / "optimizer.pt")
-            torch.save(torch.get_rng_state(), sdir / "rng.pt")
-            (sdir / "trainer_state.json").write_text(json.dumps({"epoch": epoch, "step": step}))
-        return save_pretrained(directory, {**config, "epoch": epoch, "step": step}, {"corrector": model}, normalizer,
-                               extra_files={STATE_DIR: write_state} if with_state else None)
-
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=tc.epochs, initial=epoch, desc="residual", unit="epoch", disable=not progress, dynamic_ncols=True)
-    model.train()
-    last = {}
-    while epoch < tc.epochs:
-        sums = {"loss": 0.0, "mse": 0.0, "bce": 0.0}
-        for _ in range(spe):
-            pos, neg = batches.batch(step)
-            idx = torch.from_numpy(np.concatenate([pos, neg]))
-            b = {k: v[idx] for k, v in data.items()}
-            res, logit = model(b["proprio"], b["base_delta"], pred_wrench=b.get("pred_wrench"),
-                               wrench_error=b.get("wrench_error"), c_t=b["c_t"])
-            out = corrector_loss(res, logit, b["residual"], b["gate"], b["mask"], tc.lambda_gate)
-            opt.zero_grad(set_to_none=True)
-            out["loss"].backward()
-            opt.step()
-            for k in sums:
-                sums[k] += float(out[k].detach())
-            step += 1
-        epoch += 1
-        row = {"epoch": epoch, "step": step, **{k: v / spe for k, v in sums.items()}, "lr": tc.lr,
-               "elapsed_s": round(time.perf_counter() - t0, 2)}
-        if val is not None and (epoch % tc.eval_every_epochs == 0 or epoch == tc.epochs):
-            row.update(evaluate(model, val, tc.lambda_gate))
-        _append_metrics(metrics_path, row)
-        last = row
-        bar.set_postfix(loss=f"{row['loss']:.4f}", refresh=False)
-        bar.update(1)
-        if epoch % tc.ckpt_every_epochs == 0 or epoch == tc.epochs:
-            path = save(run_dir / "checkpoints" / f"epoch_{epoch:04d}", with_state=True)
-            (run_dir / "checkpoints" / "latest").write_text(path.name)
-            _prune(run_dir / "checkpoints", keep=2)
-    bar.close()
-    final = save(run_dir / "final", with_state=False)
-    return {"run_dir": str(run_dir), "final": str(final), "epochs": epoch, "steps": step, "steps_per_epoch": spe,
-            "train_samples": len(train_s), "train_intervention_samples": int((train_s.gate > 0.5).sum()),
-            "heldout_samples": len(held_s) if held_s else 0, "last": last,
-            "wall_s": round(time.perf_counter() - t0, 2)}
+    info = {"steps_per_epoch": spe, "train_samples": len(train_s), "train_intervention_samples": n_pos,
+            "heldout_samples": len(held_s) if held_s else 0}
+    return Stage(STAGE, config, CorrectorTrain(model, tc.lambda_gate), "corrector", {}, train_data,
+                 TensorSet(val) if val else None, normalizer, tc.stage_config(spe), ("loss", "mse", "bce"),
+                 info=info, batches=batches, evaluate=functools.partial(evaluate, data=val, lambda_gate=tc.lambda_gate),
+                 val_keys=VAL_KEYS, resumable=("epochs", "ckpt_every_epochs", "eval_every_epochs"))
 
 
-def _append_metrics(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=METRIC_KEYS, extrasaction="ignore")
-        if new:
-            w.writeheader()
-        w.writerow({k: row.get(k, "") for k in METRIC_KEYS})
-
-
-def _truncate_metrics(path: Path, step: int) -> None:
-    if not path.exists():
-        return
-    with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-    path.unlink()
-    for r in rows:
-        _append_metrics(path, r)
-
-
-def _prune(ckpt_root: Path, keep: int) -> None:
-    done = sorted(p for p in ckpt_root.glob("epoch_*") if (p / STATE_DIR / "trainer_state.json").is_file())
-    for p in done[:-keep]:
-        shutil.rmtree(p, ignore_errors=True)
+def train_residual(data_root, out_dir, model_config: ResidualConfig | None = None,
+                   train_config: ResidualTrainConfig | None = None, force_encoder=None, tasks=None,
+                   resume: bool = True, progress: bool = True) -> dict:
+    """Train a corrector on the intervention episodes under `data_root` into the run directory
+    `out_dir` (see residual_stage); returns the trainer's summary with the epochs and steps done."""
+    t0 = time.perf_counter()
+    stage = residual_stage(data_root, model_config, train_config, force_encoder, tasks)
+    result = run_stage(stage, out_dir, resume=resume, progress=progress)
+    return {**result, "run_dir": str(out_dir), "epochs": result["step"] // stage.info["steps_per_epoch"],
+            "steps": result["step"], "wall_s": round(time.perf_counter() - t0, 2)}
 
 
 # ---- command line ----------------------------------------------------------------------------------

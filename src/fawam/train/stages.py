@@ -10,7 +10,8 @@
 
 A stage gives the trainer: the module to optimise (`train_module`, whose forward returns the
 loss dict, so DDP sees a forward), the module saved under its prefix, the frozen modules saved
-beside it, the train and held-out windows, and the normaliser. Each stage's checkpoint holds
+beside it, the train and held-out windows, and the normaliser; optionally its own batch sampler
+and held-out metrics (stage 3, fawam.train.residual, brings both). Each stage's checkpoint holds
 every earlier stage's weights, so <out>/action/final is a complete policy directory.
 """
 
@@ -32,7 +33,7 @@ from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
 from fawam.policies.checkpoint import (load_modules, read_config, read_normalizer, require_same_config,
                                        weights_id)
 from fawam.policies.fawam_policy import check_compatible
-from fawam.train.config import StageConfig, TrainPreset
+from fawam.train.config import RESUMABLE_CHANGES, StageConfig, TrainPreset
 from fawam.train.data import (ImagePool, LatentWindows, latent_stats, per_sample_draws, window_stats)
 
 
@@ -96,13 +97,17 @@ class Stage:
     train_module: nn.Module
     prefix: str                       # the trained module is saved as <prefix>.*
     frozen: dict                      # prefix -> module saved beside it (earlier stages)
-    train_data: object
+    train_data: object                # len() and collate(indices) -> batch dict
     val_data: object | None
     normalizer: Normalizer | None
     cfg: StageConfig
     loss_keys: tuple = ("loss",)
     finish: Callable | None = None    # called with the trained module after the last step
     info: dict = field(default_factory=dict)
+    batches: object | None = None     # indices(step), epoch(step); None: GlobalBatches over train_data
+    evaluate: Callable | None = None  # trained module -> {val key: float}; None: mean loss on val_data
+    val_keys: tuple = ("val_loss",)   # what `evaluate` returns (metrics.csv columns)
+    resumable: tuple = RESUMABLE_CHANGES   # config["train"] fields a resumed run may change
 
     @property
     def trainable(self) -> nn.Module:
@@ -129,13 +134,6 @@ class RunOptions:
     @property
     def run_dir(self) -> Path:
         return Path(self.out) / (self.run_name or self.stage)
-
-
-def _git_commit():
-    from fawam.data.store import provenance
-
-    p = provenance()
-    return {"git_commit": p["git_commit"], "git_dirty": p["git_dirty"]}
 
 
 def resolve(opts: RunOptions):
@@ -180,7 +178,7 @@ def _base_config(opts, preset, windows, tp, cfg, train, held) -> dict:
     return {"stage": opts.stage, "preset": opts.preset, "model": preset.to_dict(), "windows": windows.to_dict(),
             "instructions": _instructions(train + held),
             "sampling": {"action_steps": tp.action_steps, "video_steps": tp.video_steps},
-            "train": cfg.to_dict(), "data": _data_info(opts, train, held), "sources": {}, **_git_commit()}
+            "train": cfg.to_dict(), "data": _data_info(opts, train, held), "sources": {}}
 
 
 def encode_episode_fn(autoencoder: ConvAutoencoder, batch: int = 192):

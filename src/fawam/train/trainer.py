@@ -3,6 +3,11 @@ grad clip 1.0, bf16 + DeepSpeed ZeRO-2 at the paper's scale).
 
     run_stage(stage, run_dir)   trains stage.train_module for stage.cfg.steps optimiser steps
 
+A stage (fawam.train.stages.Stage) brings a config, a module whose forward returns the loss dict,
+its data, and two hooks: the batch sampler (`indices(step)`, `epoch(step)`; default GlobalBatches)
+and the held-out metrics (`evaluate(model) -> {val_*: float}`; default the mean loss on a fixed
+subset of the held-out data). Stages 0-2 (stages.py) and stage 3 (residual.py) are such stages.
+
 Processes: one CPU process here; `accelerate launch --num_processes N` gives DDP across processes
 (gloo on CPU, NCCL on GPUs); `accelerate launch --config_file configs/accelerate/paper_zero2.yaml`
 gives DeepSpeed ZeRO-2 with bf16 (needs GPUs and `pip install deepspeed`; not runnable here).
@@ -12,7 +17,8 @@ loss curve does not depend on the number of processes.
 Run directory:
 
     run.json                    the run's configuration (compared on resume)
-    metrics.csv                 step, losses, lr, grad_norm, samples_per_s, elapsed_s, val_loss
+    metrics.csv                 step, epoch, losses (the mean over the steps since the previous row),
+                                lr, grad_norm, samples_per_s, elapsed_s, the stage's held-out metrics
     checkpoints/step_0000200/   config.json, model.safetensors, normalizer.json,
                                 training_state/{optimizer.pt, scheduler.pt, rng.pt, trainer_state.json}
     checkpoints/latest          name of the newest complete checkpoint
@@ -21,7 +27,8 @@ Run directory:
 Resuming (the default when checkpoints exist) restores weights, optimiser, scheduler, RNG and
 step, truncates metrics.csv to that step, and continues; since every batch and its noise are a
 function of (seed, step), the resumed curve is the uninterrupted one. A run directory holding
-another configuration is refused (only steps and logging intervals may change). Checkpoints are
+another configuration is refused (only the stage's `resumable` fields may change: steps and
+intervals). Every config.json and run.json carries the git commit the run was made from. Checkpoints are
 written to a temporary directory and renamed, so a kill never leaves a half checkpoint behind.
 Under DeepSpeed the optimiser state is sharded; it is saved with accelerate's save_state under
 training_state/accelerate/ instead.
@@ -41,14 +48,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fawam.data.store import provenance
 from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
                                        save_pretrained)
-from fawam.train.config import RESUMABLE_CHANGES
 from fawam.train.data import GlobalBatches, sample_seeds
 from fawam.train.stages import Stage
 
 STATE_DIR = "training_state"
-IGNORED_ON_RESUME = tuple(f"train.{k}" for k in RESUMABLE_CHANGES) + ("git_commit", "git_dirty")
+GIT_KEYS = ("git_commit", "git_dirty")
 
 
 # ---- optimiser (nanoGPT's configure_optimizers: decay matrices, not biases / norms / gains) --------
@@ -105,6 +112,9 @@ class Trainer:
         from accelerate.utils import DistributedType
 
         self.stage, self.cfg = stage, stage.cfg
+        p = provenance()
+        self.config = {**stage.config, **{k: p[k] for k in GIT_KEYS}}   # run.json and every config.json
+        self.ignored_on_resume = tuple(f"train.{k}" for k in stage.resumable) + GIT_KEYS
         self.run_dir = Path(run_dir)
         self.progress = progress
         # step_scheduler_with_optimizer=False: one scheduler step per optimiser step, whatever the
@@ -114,7 +124,7 @@ class Trainer:
                                               log_with="wandb" if wandb_project else None)
         self.wandb = bool(wandb_project)
         if self.wandb:                     # optional, off by default; needs `pip install wandb`
-            self.acc.init_trackers(wandb_project, config=stage.config,
+            self.acc.init_trackers(wandb_project, config=self.config,
                                    init_kwargs={"wandb": {"name": f"{stage.name}-{Path(run_dir).name}"}})
         acc, cfg = self.acc, self.cfg
         if cfg.batch_size % acc.num_processes:
@@ -123,7 +133,7 @@ class Trainer:
         self.deepspeed = acc.distributed_type == DistributedType.DEEPSPEED
         if self.deepspeed:   # no DataLoader is prepared, so DeepSpeed is told the micro-batch directly
             acc.state.deepspeed_plugin.deepspeed_config["train_micro_batch_size_per_gpu"] = self.local_batch
-        self.batches = GlobalBatches(len(stage.train_data), cfg.batch_size, cfg.seed)
+        self.batches = stage.batches or GlobalBatches(len(stage.train_data), cfg.batch_size, cfg.seed)
         self.step = 0
 
         model = stage.train_module
@@ -149,17 +159,17 @@ class Trainer:
                 if not resume and latest_checkpoint(self.run_dir) is not None:
                     raise ValueError(f"{self.run_dir} already holds a run; resume it, or pick another "
                                      "--out / --run-name")
-                diffs = config_differences(json.loads(run_json.read_text()), self.stage.config, IGNORED_ON_RESUME)
+                diffs = config_differences(json.loads(run_json.read_text()), self.config, self.ignored_on_resume)
                 if diffs and latest_checkpoint(self.run_dir) is not None:
                     raise CheckpointMismatchError(
                         f"{self.run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
                         "refusing to resume it. Pick another --out / --run-name.")
-            _write_text_atomic(run_json, json.dumps(self.stage.config, indent=1))
+            _write_text_atomic(run_json, json.dumps(self.config, indent=1))
         self.acc.wait_for_everyone()
 
     def _check_resumable(self, path: Path) -> None:
-        diffs = config_differences(read_config(path), {**self.stage.config, "format": "fawam-checkpoint",
-                                                       "version": 1}, IGNORED_ON_RESUME + ("modules",))
+        diffs = config_differences(read_config(path), {**self.config, "format": "fawam-checkpoint", "version": 1},
+                                   self.ignored_on_resume + ("modules",))
         if diffs:
             raise CheckpointMismatchError(f"checkpoint {path} is from another configuration "
                                           f"({'; '.join(diffs[:6])}); refusing to resume from it")
@@ -200,7 +210,7 @@ class Trainer:
                 (sdir / "trainer_state.json").write_text(json.dumps(
                     {"step": self.step, "epoch": self.batches.epoch(self.step), "time_utc": time.time()}))
 
-            save_pretrained(path, self.stage.config, self._modules(), self.stage.normalizer,
+            save_pretrained(path, self.config, self._modules(), self.stage.normalizer,
                             extra_files={STATE_DIR: write_state})
             _write_text_atomic(ckpt_root / "latest", name)
             old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir())[:-self.cfg.keep_checkpoints]
@@ -212,7 +222,7 @@ class Trainer:
     def save_final(self) -> Path:
         path = self.run_dir / "final"
         if self.acc.is_main_process:
-            save_pretrained(path, {**self.stage.config, "step": self.step}, self._modules(), self.stage.normalizer)
+            save_pretrained(path, {**self.config, "step": self.step}, self._modules(), self.stage.normalizer)
         self.acc.wait_for_everyone()
         return path
 
@@ -220,7 +230,7 @@ class Trainer:
 
     def _columns(self) -> list[str]:
         return (["step", "epoch"] + list(self.stage.loss_keys) +
-                ["lr", "grad_norm", "samples_per_s", "elapsed_s", "val_loss"])
+                ["lr", "grad_norm", "samples_per_s", "elapsed_s"] + list(self.stage.val_keys))
 
     def _open_metrics(self):
         path = self.run_dir / "metrics.csv"
@@ -235,6 +245,13 @@ class Trainer:
             writer.writerow({k: r.get(k, "") for k in self._columns()})
         f.flush()
         return f, writer
+
+    def val_metrics(self) -> dict:
+        """The stage's held-out metrics ({} without held-out data)."""
+        if self.stage.evaluate is not None:
+            return self.stage.evaluate(self.acc.unwrap_model(self.model).model)
+        loss = self.validation_loss()
+        return {} if loss is None else {"val_loss": loss}
 
     @torch.no_grad()
     def validation_loss(self) -> float | None:
@@ -272,7 +289,7 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.step, desc=f"stage {stage.name}", disable=not (main and self.progress),
                    dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 30.0)
         t_start = t_last = time.perf_counter()
-        steps_since, val = 0, None
+        steps_since, loss_sums, val, last = 0, 0.0, {}, {}
         start_step = self.step
         self.model.train()
         try:
@@ -284,6 +301,7 @@ class Trainer:
                 with acc.autocast():
                     losses = self.model(self._to_device(batch))
                 acc.backward(losses["loss"])
+                loss_sums = loss_sums + torch.stack([losses[k].detach().float() for k in stage.loss_keys])
                 grad_norm = acc.clip_grad_norm_(self.params, cfg.grad_clip) if cfg.grad_clip > 0 else None
                 self.opt.step()
                 self.sched.step()
@@ -292,26 +310,28 @@ class Trainer:
                 steps_since += 1
 
                 if self.step % cfg.log_every == 0 or self.step == cfg.steps:
-                    vals = acc.reduce(torch.stack([losses[k].detach().float() for k in stage.loss_keys]), "mean")
+                    vals = acc.reduce(loss_sums / steps_since, "mean")
+                    loss_sums = 0.0
                     now = time.perf_counter()
                     row = {"step": self.step, "epoch": f"{self.batches.epoch(self.step):.4f}",
                            **{k: f"{float(v):.8g}" for k, v in zip(stage.loss_keys, vals)},
                            "lr": f"{self.sched.get_last_lr()[0]:.6g}",
                            "grad_norm": "" if grad_norm is None else f"{float(grad_norm):.6g}",
                            "samples_per_s": f"{steps_since * cfg.batch_size / max(now - t_last, 1e-9):.2f}",
-                           "elapsed_s": f"{now - t_start:.1f}", "val_loss": ""}
+                           "elapsed_s": f"{now - t_start:.1f}", **{k: "" for k in stage.val_keys}}
                     t_last, steps_since = now, 0
                     if (cfg.eval_every and self.step % cfg.eval_every == 0) or self.step == cfg.steps:
                         if main:
-                            val = self.validation_loss()
-                            row["val_loss"] = "" if val is None else f"{val:.8g}"
+                            val = self.val_metrics()
+                            row.update({k: f"{v:.8g}" for k, v in val.items()})
                         acc.wait_for_everyone()
+                    last = {k: float(v) for k, v in row.items() if v != ""}
                     if self.wandb:
-                        self.acc.log({k: float(v) for k, v in row.items() if v not in ("", None)}, step=self.step)
+                        self.acc.log(last, step=self.step)
                     if main:
                         writer.writerow(row)
                         f.flush()
-                        bar.set_postfix(loss=row["loss"], **({"val": row["val_loss"]} if row["val_loss"] else {}),
+                        bar.set_postfix(loss=row["loss"], **({"val": row["val_loss"]} if row.get("val_loss") else {}),
                                         refresh=False)
                 bar.update(1)
                 if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
@@ -324,9 +344,10 @@ class Trainer:
             acc.end_training()
         final = self.save_final()
         result = {"stage": stage.name, "step": self.step, "num_processes": acc.num_processes,
-                  "distributed_type": str(acc.distributed_type), "local_batch": self.local_batch, "resumed_from": start_step if self._resume_path else None,
+                  "distributed_type": str(acc.distributed_type), "local_batch": self.local_batch,
+                  "resumed_from": start_step if self._resume_path else None,
                   "final": str(final), "train_seconds": round(time.perf_counter() - t_start, 1),
-                  "val_loss": val, **stage.info}
+                  "val_loss": None, **val, "last": last, **stage.info}
         if stage.finish is not None:
             result.update(stage.finish(self.acc.unwrap_model(self.model).model, acc.process_index,
                                        acc.num_processes) or {})
