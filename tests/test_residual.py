@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import csv
 import json
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -232,6 +236,46 @@ def test_training_resumes_where_it_stopped(intervention_store, tmp_path):
     b = Corrector.from_pretrained(tmp_path / "b" / "final").model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)                       # the uninterrupted run, exactly
     assert len(list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))) == 4
+
+
+def _train_cli(store, out, name, epochs):
+    """`fawam train --stage residual ...` in a fresh process."""
+    return [sys.executable, "-c", "import sys; from fawam.cli import main; sys.exit(main())", "train", "--stage",
+            "residual", "--preset", "tiny", "--intervention-data", str(store), "--force-encoder", "fresh",
+            "--out", str(out), "--run-name", name, "--epochs", str(epochs), "--per-class", "16",
+            "--max-steps-per-epoch", "3", "--ckpt-every-epochs", "2", "--threads", "1", "--no-progress"]
+
+
+def test_a_killed_run_resumes_from_its_saved_step_on_the_uninterrupted_curve(intervention_store, tmp_path):
+    # The run to kill is configured far longer than it will live; epochs may change on resume.
+    proc = subprocess.Popen(_train_cli(intervention_store, tmp_path, "killed", 100_000), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    latest = tmp_path / "killed" / "checkpoints" / "latest"
+    t0 = time.time()
+    while not latest.exists():
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.time() - t0 < 120, "no checkpoint within 2 minutes"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved_step = json.loads((latest.parent / latest.read_text().strip() / "training_state" /
+                             "trainer_state.json").read_text())["step"]
+    assert saved_step % 6 == 0 and not (tmp_path / "killed" / "final").exists()    # every 2 epochs of 3 steps
+    epochs = saved_step // 3 + 3
+    procs = {name: subprocess.Popen(_train_cli(intervention_store, tmp_path, name, epochs), stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True) for name in ("killed", "straight")}
+    out = {}
+    for name, p in procs.items():
+        stdout, stderr = p.communicate(timeout=300)
+        assert p.returncode == 0, stderr[-3000:]
+        out[name] = json.loads(stdout)
+    assert out["killed"]["resumed_from"] == saved_step and out["straight"]["epochs"] == epochs
+    a, b = (list(csv.DictReader(open(tmp_path / n / "metrics.csv"))) for n in ("killed", "straight"))
+    assert [int(r["step"]) for r in a] == [int(r["step"]) for r in b] == list(range(3, 3 * epochs + 1, 3))
+    for key in ("loss", "mse", "bce"):
+        np.testing.assert_allclose([float(r[key]) for r in a], [float(r[key]) for r in b], rtol=1e-6, err_msg=key)
+    wa, wb = (Corrector.from_pretrained(tmp_path / n / "final").model.state_dict() for n in ("killed", "straight"))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
 # ---- inputs at runtime ------------------------------------------------------------------------------

@@ -149,7 +149,9 @@ def require_same_config(directory, saved: dict, expected: dict, what: str, ignor
 
 
 def load_modules(directory, modules: dict[str, torch.nn.Module]) -> None:
-    """Load `prefix.*` tensors into each module, all or nothing (see the module docstring)."""
+    """Load `prefix.*` tensors into each module, all or nothing (see the module docstring). A
+    prefix may name a submodule of a saved module: `action.force_encoder` loads stage 2's force
+    encoder alone (what the corrector of stage 3 reads)."""
     directory = Path(directory)
     tensors = load_file(str(directory / WEIGHTS_FILE))
     problems = []

@@ -1,8 +1,10 @@
-"""Training of stages 0-2 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config.
+"""Training of stages 0-3 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config.
 
     config.py     StageConfig / TrainPreset dataclasses (the registry is fawam.presets)
-    data.py       image pool (stage 0), latent windows (stages 1-2), step-indexed global batches
-    stages.py     what each stage builds, trains, freezes and saves
+    data.py       image pool (stage 0), latent windows (stages 1-2), corrector tensors (stage 3),
+                  step-indexed global and balanced batches
+    stages.py     what each of stages 0-2 builds, trains, freezes and saves
+    residual.py   stage 3: the residual corrector on intervention episodes
     trainer.py    the loop: accelerate, checkpoints, resume, progress bar, metrics.csv
     evaluate.py   held-out metrics of a trained run (world model vs copy-last, action/wrench MSE)
     cli_args.py   `fawam train ...`

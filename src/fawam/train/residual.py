@@ -21,9 +21,10 @@ matrices, as for every stage), 500 epochs; one epoch = as many batches as the tr
 writes a metrics row per epoch. The force encoder is frozen: c_t is computed once for every
 sample before training (it cannot change), which is what makes 500 epochs affordable on 2 CPU cores.
 
-The force encoder comes from a stage-2 checkpoint (`--force-encoder runs/small/action/final`: its
-`action.force_encoder.*` weights, loaded under that prefix, and its `wrench` statistics, the encoder's input normalisation);
-without one a freshly initialised encoder is frozen instead (until the world model is trained).
+The force encoder comes from a stage-2 checkpoint (`--force-encoder runs/small/action/final`: the
+module under its `action.force_encoder` prefix, and its `wrench` statistics, the encoder's input
+normalisation); without one a freshly initialised encoder is frozen instead (until the world
+model is trained).
 
 Run directory: the trainer's (run.json, metrics.csv, checkpoints/step_NNNNNNN/, checkpoints/latest,
 final/ with the module "corrector"); metrics.csv has the epoch means of loss, mse and bce and,
@@ -67,6 +68,8 @@ VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precisio
 
 @dataclass
 class ResidualTrainConfig:
+    """Stage 3's recipe (Appendix), in epochs; the trainer's StageConfig is derived from it."""
+
     epochs: int = 500
     per_class: int = 64               # 64 intervention + 64 non-intervention samples per batch
     lr: float = 3e-4
@@ -93,8 +96,8 @@ class ResidualTrainConfig:
         return d
 
     def stage_config(self, steps_per_epoch: int) -> StageConfig:
-        """The trainer's configuration: epochs become steps, one metrics row per epoch, constant LR,
-        no gradient clipping (the Appendix names none for the corrector)."""
+        """The trainer's configuration: epochs become steps, one metrics row (and the epoch means of
+        the losses) per epoch, constant LR, no gradient clipping (the corrector's recipe has none)."""
         spe = int(steps_per_epoch)
         cfg = StageConfig(steps=self.epochs * spe, batch_size=2 * self.per_class, lr=self.lr, warmup_steps=0,
                           betas=tuple(self.betas), eps=self.eps, weight_decay=self.weight_decay, grad_clip=0.0,
@@ -355,7 +358,7 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
     info = {"steps_per_epoch": spe, "train_samples": len(train_s), "train_intervention_samples": n_pos,
             "heldout_samples": len(held_s) if held_s else 0}
     return Stage(STAGE, config, CorrectorTrain(model, tc.lambda_gate), "corrector", {}, train_data,
-                 TensorSet(val) if val else None, normalizer, tc.stage_config(spe), ("loss", "mse", "bce"),
+                 TensorSet(val) if val is not None else None, normalizer, tc.stage_config(spe), ("loss", "mse", "bce"),
                  info=info, batches=batches, evaluate=functools.partial(evaluate, data=val, lambda_gate=tc.lambda_gate),
                  val_keys=VAL_KEYS, resumable=("epochs", "ckpt_every_epochs", "eval_every_epochs"))
 
