@@ -28,8 +28,9 @@ Resuming (the default when checkpoints exist) restores weights, optimiser, sched
 step, truncates metrics.csv to that step, and continues; since every batch and its noise are a
 function of (seed, step), the resumed curve is the uninterrupted one. A run directory holding
 another configuration is refused (only the stage's `resumable` fields may change: steps and
-intervals). Every config.json and run.json carries the git commit the run was made from. Checkpoints are
-written to a temporary directory and renamed, so a kill never leaves a half checkpoint behind.
+intervals). run.json and every config.json carry the git commit the run was made from.
+Checkpoints are written to a temporary directory and renamed, so a kill never leaves a half
+checkpoint behind.
 Under DeepSpeed the optimiser state is sharded; it is saved with accelerate's save_state under
 training_state/accelerate/ instead.
 """
