@@ -18,6 +18,7 @@ every earlier stage's weights, so <out>/action/final is a complete policy direct
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -153,11 +154,27 @@ def resolve(opts: RunOptions):
     return preset, windows, tp, cfg
 
 
+class NoHeldOutWarning(UserWarning):
+    """A run whose held-out split is empty: its held-out metrics (val_loss, ...) stay empty."""
+
+
+def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int) -> None:
+    """Every stage's check on its split: without held-out episodes a run would report
+    `val_loss: null` as if that were a result, so it is said once, with the way to get some."""
+    if n_heldout == 0:
+        warnings.warn(f"nothing is held out of {root}: episodes with seed % {heldout_every} == {heldout_every - 1} "
+                      "form the held-out split and there are none, so this run has no held-out metrics "
+                      f"(val_loss stays null). Collect at least {heldout_every} episodes per task "
+                      f"(`fawam collect --episodes {heldout_every}` gives seeds 0-{heldout_every - 1}).",
+                      NoHeldOutWarning, stacklevel=3)
+
+
 def _episodes(opts, windows):
     train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task)
     held = select_episodes(opts.data, "heldout", windows, opts.tasks, opts.max_episodes_per_task)
     if not train:
         raise ValueError(f"no successful training episodes in {opts.data} (tasks {opts.tasks or 'all'})")
+    warn_if_nothing_held_out(len(held), opts.data, windows.heldout_every)
     return train, held
 
 
@@ -249,7 +266,7 @@ def _ae_stage(opts, progress):
         return {"latent_cache": str(cache.dir)}
 
     return Stage("ae", config, AETrain(ae), "autoencoder", {}, train_pool, val_pool, None, cfg, ("loss",), finish,
-                 {"train_images": len(train_pool)})
+                 {"train_images": len(train_pool), "heldout_episodes": len(held)})
 
 
 def _video_stage(opts, progress):
@@ -268,7 +285,8 @@ def _video_stage(opts, progress):
     config = _base_config(opts, preset, windows, tp, cfg, train, held)
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
     return Stage("video", config, VideoTrain(video), "video", {"autoencoder": ae}, train_data, val_data, normalizer,
-                 cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data)})
+                 cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
+                                        "heldout_episodes": len(held)})
 
 
 def _action_stage(opts, progress):
@@ -298,4 +316,4 @@ def _action_stage(opts, progress):
     keys = ("loss", "action", "force") if preset.action.predict_wrench else ("loss", "action")
     return Stage("action", config, ActionTrain(action, video), "action", {"autoencoder": ae, "video": video},
                  train_data, val_data, normalizer, cfg, keys, None,
-                 {"latent_cache": str(cache.dir), "train_windows": len(train_data)})
+                 {"latent_cache": str(cache.dir), "train_windows": len(train_data), "heldout_episodes": len(held)})

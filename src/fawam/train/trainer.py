@@ -21,7 +21,7 @@ Run directory:
                                 lr, grad_norm, samples_per_s, elapsed_s, the stage's held-out metrics
     checkpoints/step_0000200/   config.json, model.safetensors, normalizer.json,
                                 training_state/{optimizer.pt, scheduler.pt, rng.pt, trainer_state.json}
-    checkpoints/latest          name of the newest complete checkpoint
+    checkpoints/latest          name of the newest checkpoint written (resume reads the step_* directories)
     final/                      the last step's weights, config and statistics (no training state)
 
 Resuming (the default when checkpoints exist) restores weights, optimiser, scheduler, RNG and
@@ -30,7 +30,10 @@ function of (seed, step), the resumed curve is the uninterrupted one. A run dire
 another configuration is refused (only the stage's `resumable` fields may change: steps and
 intervals). run.json and every config.json carry the git commit the run was made from.
 Checkpoints are written to a temporary directory and renamed, so a kill never leaves a half
-checkpoint behind.
+checkpoint behind. A checkpoint damaged later (a truncated or edited file) is not resumed from:
+every part a resume reads is checked first (weights against their recorded ids, the training
+state readable, its step the directory's), and the run resumes from the newest intact checkpoint
+with a warning naming the damaged ones; with none intact it stops with an error naming the run.
 Under DeepSpeed the optimiser state is sharded; it is saved with accelerate's save_state under
 training_state/accelerate/ instead.
 """
@@ -44,14 +47,17 @@ import random
 import shutil
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from fawam.data.store import provenance
-from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
-                                       save_pretrained)
+from safetensors.torch import load_file
+
+from fawam.policies.checkpoint import (WEIGHTS_FILE, CheckpointMismatchError, config_differences, load_modules,
+                                       read_config, save_pretrained, weights_id)
 from fawam.train.data import GlobalBatches, sample_seeds
 from fawam.train.stages import Stage
 
@@ -92,12 +98,46 @@ def _set_rng_state(s: dict) -> None:
     random.setstate((s["python_version"], tuple(s["python"]), None))
 
 
-def latest_checkpoint(run_dir: Path) -> Path | None:
-    pointer = run_dir / "checkpoints" / "latest"
-    if not pointer.is_file():
-        return None
-    path = run_dir / "checkpoints" / pointer.read_text().strip()
-    return path if (path / STATE_DIR / "trainer_state.json").is_file() else None
+class DamagedCheckpointError(ValueError):
+    """A training checkpoint that cannot be resumed from: a file unreadable or inconsistent."""
+
+
+class DamagedCheckpointWarning(UserWarning):
+    """A damaged training checkpoint was skipped; the run resumed from an older one."""
+
+
+def checkpoint_dirs(run_dir: Path) -> list[Path]:
+    """The run's step checkpoints, newest first (the names are zero-padded steps)."""
+    root = Path(run_dir) / "checkpoints"
+    return sorted((p for p in root.glob("step_*") if p.is_dir()), reverse=True) if root.is_dir() else []
+
+
+def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
+    """What a resume reads from the checkpoint at `path` (step, rng, optimiser and scheduler state),
+    after checking every part: config and weights readable, each module's weights matching the id
+    recorded at saving, the training state readable and at the step the directory is named after.
+    Raises DamagedCheckpointError naming the checkpoint and what is wrong."""
+    try:
+        config = read_config(path)
+        tensors = load_file(str(path / WEIGHTS_FILE))
+        for prefix, saved_id in config.get("modules", {}).items():
+            sd = {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+            if weights_id(sd) != saved_id:
+                raise ValueError(f"{WEIGHTS_FILE}: the {prefix!r} weights differ from their recorded id {saved_id}")
+        sdir = path / STATE_DIR
+        step = int(json.loads((sdir / "trainer_state.json").read_text())["step"])
+        if path.name != f"step_{step:07d}":
+            raise ValueError(f"{STATE_DIR}/trainer_state.json is at step {step}")
+        state = {"step": step, "rng": torch.load(sdir / "rng.pt", weights_only=True)}
+        if deepspeed:
+            if not (sdir / "accelerate").is_dir():
+                raise FileNotFoundError(f"no {STATE_DIR}/accelerate")
+        else:
+            state["optimizer"] = torch.load(sdir / "optimizer.pt", weights_only=True)
+            state["scheduler"] = torch.load(sdir / "scheduler.pt", weights_only=True)
+        return state
+    except Exception as e:  # noqa: BLE001 - any failure to read a part means a damaged checkpoint
+        raise DamagedCheckpointError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -141,14 +181,15 @@ class Trainer:
         opt = configure_optimizer(stage.trainable, cfg)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_constant(cfg.warmup_steps))
         self._prepare_run_dir(resume)
-        self._resume_path = latest_checkpoint(self.run_dir) if resume else None
+        self.damaged_checkpoints: list[str] = []
+        self._resume_path, resume_state = self._newest_intact_checkpoint() if resume else (None, None)
         if self._resume_path is not None:
             self._check_resumable(self._resume_path)
             load_modules(self._resume_path, {stage.prefix: stage.trainable})   # before DDP wraps it
         self.model, self.opt, self.sched = acc.prepare(model, opt, sched)
         self.params = [p for p in self.model.parameters() if p.requires_grad]
         if self._resume_path is not None:
-            self._load_training_state(self._resume_path)
+            self._load_training_state(self._resume_path, resume_state)
 
     # ---- run directory -------------------------------------------------------------------------
 
@@ -157,16 +198,35 @@ class Trainer:
         if self.acc.is_main_process:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             if run_json.is_file():
-                if not resume and latest_checkpoint(self.run_dir) is not None:
+                if not resume and checkpoint_dirs(self.run_dir):
                     raise ValueError(f"{self.run_dir} already holds a run; resume it, or pick another "
                                      "--out / --run-name")
                 diffs = config_differences(json.loads(run_json.read_text()), self.config, self.ignored_on_resume)
-                if diffs and latest_checkpoint(self.run_dir) is not None:
+                if diffs and checkpoint_dirs(self.run_dir):
                     raise CheckpointMismatchError(
                         f"{self.run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
                         "refusing to resume it. Pick another --out / --run-name.")
             _write_text_atomic(run_json, json.dumps(self.config, indent=1))
         self.acc.wait_for_everyone()
+
+    def _newest_intact_checkpoint(self) -> tuple[Path | None, dict | None]:
+        """The newest checkpoint every part of which reads back, and its state; (None, None)
+        for a run without checkpoints. Skipped damaged ones are named in a warning."""
+        for path in checkpoint_dirs(self.run_dir):
+            try:
+                state = read_resume_state(path, self.deepspeed)
+            except DamagedCheckpointError as e:
+                self.damaged_checkpoints.append(str(e))
+                continue
+            if self.damaged_checkpoints and self.acc.is_main_process:
+                warnings.warn(f"resuming {self.run_dir} from the older checkpoint {path.name}, skipping damaged "
+                              f"ones: {'; '.join(self.damaged_checkpoints)}", DamagedCheckpointWarning, stacklevel=3)
+            return path, state
+        if self.damaged_checkpoints:
+            raise DamagedCheckpointError(
+                f"no intact checkpoint to resume the run in {self.run_dir}: {'; '.join(self.damaged_checkpoints)}. "
+                f"Move {self.run_dir / 'checkpoints'} aside to train afresh, or pick another --out / --run-name.")
+        return None, None
 
     def _check_resumable(self, path: Path) -> None:
         diffs = config_differences(read_config(path), {**self.config, "format": "fawam-checkpoint", "version": 1},
@@ -177,16 +237,14 @@ class Trainer:
 
     # ---- state -------------------------------------------------------------------------------------
 
-    def _load_training_state(self, path: Path) -> None:
-        sdir = path / STATE_DIR
-        state = json.loads((sdir / "trainer_state.json").read_text())
+    def _load_training_state(self, path: Path, state: dict) -> None:
         if self.deepspeed:
-            self.acc.load_state(str(sdir / "accelerate"))
+            self.acc.load_state(str(path / STATE_DIR / "accelerate"))
         else:
-            self.opt.load_state_dict(torch.load(sdir / "optimizer.pt", weights_only=True))
-            self.sched.load_state_dict(torch.load(sdir / "scheduler.pt", weights_only=True))
-        _set_rng_state(torch.load(sdir / "rng.pt", weights_only=True))
-        self.step = int(state["step"])
+            self.opt.load_state_dict(state["optimizer"])
+            self.sched.load_state_dict(state["scheduler"])
+        _set_rng_state(state["rng"])
+        self.step = state["step"]
         if self.step > self.cfg.steps:
             raise ValueError(f"checkpoint {path} is at step {self.step}, beyond the configured {self.cfg.steps} steps")
 
@@ -347,6 +405,7 @@ class Trainer:
         result = {"stage": stage.name, "step": self.step, "num_processes": acc.num_processes,
                   "distributed_type": str(acc.distributed_type), "local_batch": self.local_batch,
                   "resumed_from": start_step if self._resume_path else None,
+                  "damaged_checkpoints": self.damaged_checkpoints,
                   "final": str(final), "train_seconds": round(time.perf_counter() - t_start, 1),
                   "val_loss": None, **val, "last": last, **stage.info}
         if stage.finish is not None:
