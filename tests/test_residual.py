@@ -238,6 +238,17 @@ def test_training_resumes_where_it_stopped(intervention_store, tmp_path):
     assert len(list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))) == 4
 
 
+def test_a_store_with_nothing_held_out_warns_and_the_run_records_it(intervention_store):
+    from fawam.train.residual import residual_stage
+    from fawam.train.stages import NoHeldOutWarning
+
+    # The fixture's three seeds (500000-500002) hold none with seed % 10 == 9.
+    with pytest.warns(NoHeldOutWarning, match="fawam collect --interventions") as record:
+        stage = residual_stage(intervention_store, ResidualConfig(force=SMALL_FORCE), force_encoder="fresh")
+    assert len(record) == 1 and stage.val_data is None
+    assert stage.info["heldout_episodes"] == stage.config["data"]["heldout_episodes"] == 0
+
+
 def _train_cli(store, out, name, epochs):
     """`fawam train --stage residual ...` in a fresh process."""
     return [sys.executable, "-c", "import sys; from fawam.cli import main; sys.exit(main())", "train", "--stage",

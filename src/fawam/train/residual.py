@@ -56,7 +56,7 @@ from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_l
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
 from fawam.train.config import StageConfig
 from fawam.train.data import BalancedBatches, TensorSet
-from fawam.train.stages import Stage
+from fawam.train.stages import Stage, warn_if_nothing_held_out
 from fawam.train.trainer import run_stage
 
 STAGE = "residual"
@@ -340,11 +340,13 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
     if encoder.config != mc.force:
         mc.force = encoder.config            # the encoder decides c_t's size
     train_s, held_s = load_samples(data_root, mc, tasks, tc.heldout_every)
+    n_held = len(held_s.episodes) if held_s else 0
+    warn_if_nothing_held_out(n_held, data_root, tc.heldout_every, "fawam collect --interventions")
     normalizer = fit_normalizer(train_s, mc, wrench_stats)
     n_pos = int((train_s.gate > 0.5).sum())
     config = {"stage": STAGE, "model": mc.to_dict(), "train": tc.to_dict(), "force_encoder": enc_info,
               "data": {"root": [str(r) for r in _roots(data_root)], "tasks": sorted({e["task"] for e in train_s.episodes}),
-                       "train_episodes": len(train_s.episodes), "heldout_episodes": len(held_s.episodes) if held_s else 0,
+                       "train_episodes": len(train_s.episodes), "heldout_episodes": n_held,
                        "train_samples": len(train_s), "train_intervention_samples": n_pos,
                        "train_seeds": sorted(e["seed"] for e in train_s.episodes)},
               "norm_names": list(norm_names(mc))}
@@ -356,7 +358,7 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
     batches = BalancedBatches(train_s.gate, tc.per_class, tc.seed, tc.max_steps_per_epoch)
     spe = batches.steps_per_epoch()
     info = {"steps_per_epoch": spe, "train_samples": len(train_s), "train_intervention_samples": n_pos,
-            "heldout_samples": len(held_s) if held_s else 0}
+            "heldout_episodes": n_held, "heldout_samples": len(held_s) if held_s else 0}
     return Stage(STAGE, config, CorrectorTrain(model, tc.lambda_gate), "corrector", {}, train_data,
                  TensorSet(val) if val is not None else None, normalizer, tc.stage_config(spe), ("loss", "mse", "bce"),
                  info=info, batches=batches, evaluate=functools.partial(evaluate, data=val, lambda_gate=tc.lambda_gate),

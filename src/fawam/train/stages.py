@@ -158,15 +158,15 @@ class NoHeldOutWarning(UserWarning):
     """A run whose held-out split is empty: its held-out metrics (val_loss, ...) stay empty."""
 
 
-def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int) -> None:
+def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int, collect: str = "fawam collect") -> None:
     """Every stage's check on its split: without held-out episodes a run would report
-    `val_loss: null` as if that were a result, so it is said once, with the way to get some."""
+    `val_loss: null` as if that were a result, so it is said once, with the way to get some
+    (`collect`: the command that collects this stage's episodes)."""
     if n_heldout == 0:
         warnings.warn(f"nothing is held out of {root}: episodes with seed % {heldout_every} == {heldout_every - 1} "
                       "form the held-out split and there are none, so this run has no held-out metrics "
-                      f"(val_loss stays null). Collect at least {heldout_every} episodes per task "
-                      f"(`fawam collect --episodes {heldout_every}` gives seeds 0-{heldout_every - 1}).",
-                      NoHeldOutWarning, stacklevel=3)
+                      f"(val_loss stays null). Collect at least {heldout_every} consecutive seeds per task, "
+                      f"e.g. `{collect} --task <task> --episodes {heldout_every}`.", NoHeldOutWarning, stacklevel=3)
 
 
 def _episodes(opts, windows):
