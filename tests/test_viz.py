@@ -1,4 +1,5 @@
-"""The episode video decodes with one frame per recorded frame; the plot is a real PNG."""
+"""The episode video decodes with one frame per recorded frame; the plot is a real PNG; a failure
+writes nothing: no partial file, no empty output directory."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import av
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_store import synthetic_episode  # noqa: E402
@@ -44,3 +46,40 @@ def test_plot_is_a_png(tmp_path):
 
     img = mpimg.imread(out)
     assert img.shape[0] > 500 and img.shape[1] > 800
+
+
+def test_viz_of_a_path_that_is_not_an_episode_fails_without_creating_the_output_directory(tmp_path, capsys):
+    from fawam.cli import main
+
+    (tmp_path / "not_an_episode").mkdir()
+    for episode in (tmp_path / "missing", tmp_path / "not_an_episode"):
+        assert main(["viz", str(episode), "--out", str(tmp_path / "out" / "viz")]) == 2
+        assert "error" in capsys.readouterr().err
+        assert not (tmp_path / "out").exists()
+    assert main(["viz", str(tmp_path / "not_an_episode")]) == 2          # default output: the episode dir
+    assert list((tmp_path / "not_an_episode").iterdir()) == []
+
+
+def test_a_failure_while_writing_leaves_no_partial_file_and_no_directory(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    path = write_episode(tmp_path / "store", synthetic_episode(frames=6, h=24, w=32))
+
+    def broken_frame(*args, **kwargs):
+        raise RuntimeError("encoder failed")
+
+    def broken_savefig(self, fname, *args, **kwargs):
+        Path(fname).write_bytes(b"\x89PNG partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(av.VideoFrame, "from_ndarray", broken_frame)
+    with pytest.raises(RuntimeError, match="encoder failed"):
+        render_episode_video(path, tmp_path / "out" / "viz" / "ep.mp4")
+    monkeypatch.setattr(Figure, "savefig", broken_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        plot_episode(path, tmp_path / "out" / "viz" / "ep.png")
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "kept").mkdir()                                          # an existing directory stays, empty
+    with pytest.raises(OSError, match="disk full"):
+        plot_episode(path, tmp_path / "kept" / "ep.png")
+    assert list((tmp_path / "kept").iterdir()) == []

@@ -62,11 +62,11 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_viz(args) -> int:
+    from fawam.data.store import load_episode
     from fawam.data.viz import plot_episode, render_episode_video
 
-    ep = Path(args.episode)
-    out = Path(args.out) if args.out else ep
-    out.mkdir(parents=True, exist_ok=True)
+    ep = load_episode(args.episode)          # a path that is no episode fails here, before any output
+    out = Path(args.out) if args.out else ep.path
     print(render_episode_video(ep, out / "episode.mp4"))
     print(plot_episode(ep, out / "wrench.png"))
     return 0

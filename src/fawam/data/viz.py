@@ -4,12 +4,14 @@
     plot_episode(episode_dir, "ep.png")           6 wrench channels (raw faint, filtered bold), contact
 
 The trace is drawn once with matplotlib (Agg) and a cursor column is painted per frame, so a
-video costs little more than encoding it.
+video costs little more than encoding it. Each output is written under a temporary name and
+renamed when complete: a failure leaves neither a partial file nor a directory made for it.
 """
 
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +33,26 @@ def _outcome(meta: dict) -> tuple[str, str]:
         return f"{head}: SUCCESS in {meta.get('duration_s', float('nan')):.2f} s", "#1a7f37"
     reason = meta.get("failure_reason") or "unknown"
     return f"{head}: FAILED ({reason}) at {meta.get('duration_s', float('nan')):.2f} s", "#b42318"
+
+
+@contextmanager
+def _written_atomically(path: Path):
+    """Yield a temporary name beside `path` (same suffix: it picks the format) and rename it to
+    `path` once written; on any error, remove it and the directories made for it."""
+    made = [d for d in (path.parent, *path.parent.parents) if not d.exists()]   # deepest first
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        for d in made:
+            try:
+                d.rmdir()
+            except OSError:                  # another writer's file is in it: leave it
+                break
+        raise
 
 
 def _in_contact(ep: Episode) -> np.ndarray:
@@ -104,8 +126,7 @@ def render_episode_video(episode, out_mp4: str | os.PathLike, scale: int = 2, cr
     Ho = Hv + Ht + (Hv + Ht) % 2
     canvas = np.zeros((Ho, Wo, 3), np.uint8)
     out_mp4 = Path(out_mp4)
-    out_mp4.parent.mkdir(parents=True, exist_ok=True)
-    with av.open(str(out_mp4), "w") as out:
+    with _written_atomically(out_mp4) as tmp, av.open(str(tmp), "w") as out:
         stream = out.add_stream("libx264", rate=int(round(ep.rate_hz("frames"))))
         stream.width, stream.height, stream.pix_fmt = Wo, Ho, "yuv420p"
         stream.options = {"crf": str(crf), "preset": "veryfast"}
@@ -175,6 +196,6 @@ def plot_episode(episode, out_png: str | os.PathLike) -> Path:
     sub = "wrist-frame wrench, 120 Hz; shaded: in contact" + ("; dashed: perturbation" if tp is not None else "")
     fig.suptitle(f"{title}\n{sub}", color=color, fontsize=11)
     out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
+    with _written_atomically(out_png) as tmp:
+        fig.savefig(tmp)
     return out_png
