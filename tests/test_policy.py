@@ -24,7 +24,8 @@ def make_policy(memory_frames=1, predict_wrench=True, seed=0):
     p.action = dataclasses.replace(p.action, predict_wrench=predict_wrench)
     w = dataclasses.replace(WINDOW_PRESETS["tiny"], memory_frames=memory_frames)
     rng = np.random.default_rng(0)
-    stats = lambda d, scale: Stats.of(rng.normal(0, scale, (200, d)) + np.arange(d))  # noqa: E731
+    # centres spread over the dimensions, a few tens of scales at most from make_obs's N(0, 1) values
+    stats = lambda d, scale: Stats.of(rng.normal(0, scale, (200, d)) + scale * np.arange(d))  # noqa: E731
     norm = Normalizer({"latent": stats(8, 1.0), "action": stats(6, 0.01), "proprio": stats(12, 0.1),
                        "wrench": stats(6, 3.0)})
     torch.manual_seed(seed)
@@ -152,7 +153,7 @@ def test_a_bad_observation_leaves_the_memory_untouched():
     assert len(policy._memory) == 1
 
 
-def _save(policy, path, stage="action"):
+def save_policy(policy, path, stage="action"):
     config = {"stage": stage, "preset": "tiny", "model": policy.preset.to_dict(), "windows": policy.windows.to_dict(),
               "instructions": policy.instructions, "sampling": {"action_steps": 3}}
     save_pretrained(path, config, {"autoencoder": policy.autoencoder, "video": policy.video, "action": policy.action},
@@ -161,7 +162,7 @@ def _save(policy, path, stage="action"):
 
 
 def test_from_pretrained_round_trips_and_refuses_checkpoints_of_another_config(policy, tmp_path):
-    path = _save(policy, tmp_path / "ok")
+    path = save_policy(policy, tmp_path / "ok")
     loaded = FawamPolicy.from_pretrained(path)
     obs = make_obs()
     policy.reset(seed=0)
@@ -177,10 +178,10 @@ def test_from_pretrained_round_trips_and_refuses_checkpoints_of_another_config(p
 
     # A video-stage checkpoint is not a policy.
     with pytest.raises(CheckpointMismatchError, match="'video'-stage checkpoint"):
-        FawamPolicy.from_pretrained(_save(policy, tmp_path / "video", stage="video"))
+        FawamPolicy.from_pretrained(save_policy(policy, tmp_path / "video", stage="video"))
 
     # Windows that do not match the model sizes.
-    bad = _save(policy, tmp_path / "bad_windows")
+    bad = save_policy(policy, tmp_path / "bad_windows")
     cfg = json.loads((bad / "config.json").read_text())
     cfg["windows"]["chunk_len"] = 30
     (bad / "config.json").write_text(json.dumps(cfg))

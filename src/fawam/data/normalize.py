@@ -11,6 +11,13 @@ rotation the expert never uses); it is centred but not scaled, so float noise is
 Names used by the project: `action` (in the chosen representation), `proprio`, `wrench` (the
 filtered wrench: the history window and the future chunk share it, so predicting "no change" is
 the same number in both), `latent` (per latent channel, after stage 0).
+
+Statistics must be finite (a NaN std is refused naming the quantity, never replaced by 1.0), and
+`check_plausible` refuses inputs more than a multiple of the training scale from the training
+centre, measured as the networks see them: |normalised value| <= `scales`. The default of 100
+never touches real data: in-distribution values stay within a few scales, contact spikes and an
+operator's pushes within a few tens; what it refuses are absurd values (1e30, float64's maximum,
+a length in millimetres), which would overflow the networks into an all-NaN chunk.
 """
 
 from __future__ import annotations
@@ -23,6 +30,11 @@ import numpy as np
 
 STATS_FILE = "normalizer.json"
 MODES = ("mean_std", "quantile")
+DEFAULT_INPUT_LIMIT_SCALES = 100.0
+
+
+class OutOfRangeError(ValueError):
+    """An input outside the plausible range of the data the statistics were computed on."""
 
 
 @dataclass
@@ -54,14 +66,35 @@ class Stats:
         return cls(**{k: np.asarray(d[k], dtype=np.float64) for k in ("mean", "std", "q01", "q99")},
                    count=int(d["count"]))
 
+    def validate(self, name: str) -> None:
+        """Finite [D] arrays, std >= 0, q01 <= q99, count >= 1; ValueError naming the quantity."""
+        dim = np.shape(self.mean)
+        for field in ("mean", "std", "q01", "q99"):
+            a = getattr(self, field)
+            if np.ndim(a) != 1 or np.shape(a) != dim:
+                raise ValueError(f"statistics {name!r}: {field} has shape {np.shape(a)}, expected {dim} like mean")
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                raise ValueError(f"statistics {name!r}: {field}[{bad[0]}] is NaN or inf ({a[bad[0]]})")
+        if np.any(self.std < 0):
+            raise ValueError(f"statistics {name!r}: std[{np.flatnonzero(self.std < 0)[0]}] is negative")
+        if np.any(self.q01 > self.q99):
+            raise ValueError(f"statistics {name!r}: q01[{np.flatnonzero(self.q01 > self.q99)[0]}] > q99")
+        if self.count < 1:
+            raise ValueError(f"statistics {name!r}: count {self.count} < 1")
+
 
 class Normalizer:
     def __init__(self, stats: dict[str, Stats] | None = None, mode: str = "mean_std", min_scale: float = 1e-6):
         if mode not in MODES:
             raise ValueError(f"normaliser mode {mode!r} not in {MODES}")
-        self.stats: dict[str, Stats] = dict(stats or {})
-        self.mode = mode
         self.min_scale = float(min_scale)
+        if not (np.isfinite(self.min_scale) and self.min_scale >= 0):
+            raise ValueError(f"normaliser min_scale must be finite and >= 0, got {min_scale}")
+        self.stats: dict[str, Stats] = {}
+        self.mode = mode
+        for name, s in (stats or {}).items():
+            self.add(name, s)
 
     def __contains__(self, name: str) -> bool:
         return name in self.stats
@@ -70,6 +103,7 @@ class Normalizer:
         return sorted(self.stats)
 
     def add(self, name: str, stats: Stats) -> None:
+        stats.validate(name)
         self.stats[name] = stats
 
     def _get(self, name):
@@ -95,6 +129,23 @@ class Normalizer:
         center, scale = self.center_scale(name)
         return x * _like(scale, x) + _like(center, x)
 
+    def check_plausible(self, name: str, x, scales: float = DEFAULT_INPUT_LIMIT_SCALES, label: str | None = None):
+        """Refuse x [..., D] if any value lies more than `scales` training scales from the training
+        centre (the normalised value's magnitude; see the module docstring). `label` names x in
+        the error (default: the quantity's name)."""
+        center, scale = self.center_scale(name)
+        x = np.asarray(x, dtype=np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):      # float64's maximum overflows to inf: refused
+            outside = ~(np.abs((x - center) / scale) <= scales)
+        if outside.any():
+            idx = np.unravel_index(np.flatnonzero(outside)[0], x.shape)
+            d = idx[-1]
+            lo, hi = center[d] - scales * scale[d], center[d] + scales * scale[d]
+            raise OutOfRangeError(
+                f"{label or name}[{', '.join(str(int(i)) for i in idx)}] = {x[idx]:.4g} is outside the plausible "
+                f"range [{lo:.4g}, {hi:.4g}] of {name!r} ({scales:g} training scales around the training "
+                f"centre; {int(outside.sum())} value(s) outside)")
+
     # ---- persistence --------------------------------------------------------------------------
 
     def to_dict(self) -> dict:
@@ -117,7 +168,10 @@ class Normalizer:
         path = Path(directory) / STATS_FILE
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no normalisation statistics beside the checkpoint")
-        return cls.from_dict(json.loads(path.read_text()))
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{path}: {e}") from e
 
 
 def _like(a: np.ndarray, x):

@@ -8,7 +8,13 @@
 
 Loading is all-or-nothing: the file's tensor names and shapes are compared with the freshly
 built modules first, and any difference (another preset, an ablation switch, a missing stage)
-raises `CheckpointMismatchError` listing it, before a single tensor is copied. Nothing is pickled;
+raises `CheckpointMismatchError` listing it, before a single tensor is copied. Then the files are
+verified (`verify_checkpoint`), or `CheckpointDamagedError` names the file: each module's weights
+against the sha256 id config.json records for it (`weights_id`); config.json's fields that define
+what the weights mean (`DEFINING_FIELDS`: stage, model sizes, windows with the action
+representation and task order, instructions) against the copy saved in the weights file's
+metadata; normalizer.json against the sha256 saved there. Checkpoints written before that
+metadata existed (format version 1 all along) still load, their module ids verified. Nothing is pickled;
 resumable training state lives next to it (fawam.train.trainer) as state dicts read with
 `torch.load(weights_only=True)`.
 """
@@ -23,6 +29,7 @@ import uuid
 from pathlib import Path
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from fawam.data.normalize import STATS_FILE, Normalizer
@@ -31,10 +38,16 @@ CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 FORMAT = "fawam-checkpoint"
 VERSION = 1
+DEFINING_FIELDS = ("stage", "model", "windows", "instructions")
+META_CONFIG, META_NORMALIZER = "defining_config", "normalizer_sha256"
 
 
 class CheckpointMismatchError(ValueError):
     """A checkpoint that does not fit the configuration it is loaded into."""
+
+
+class CheckpointDamagedError(CheckpointMismatchError):
+    """A checkpoint whose files no longer match what was saved (flipped bytes, an edited field)."""
 
 
 def weights_id(state_dict: dict[str, torch.Tensor]) -> str:
@@ -81,7 +94,7 @@ def save_pretrained(directory, config: dict, modules: dict, normalizer: Normaliz
     config = {"format": FORMAT, "version": VERSION, **config, "modules": ids}
     tmp = _atomic_dir(directory)
     try:
-        save_file(tensors, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT})
+        save_file(tensors, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT, **save_record(config, normalizer)})
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=False))
         if normalizer is not None:
             normalizer.save(tmp)
@@ -114,7 +127,12 @@ def read_config(directory) -> dict:
 
 
 def read_normalizer(directory) -> Normalizer | None:
-    return Normalizer.load(directory) if (Path(directory) / STATS_FILE).is_file() else None
+    if not (Path(directory) / STATS_FILE).is_file():
+        return None
+    try:
+        return Normalizer.load(directory)
+    except ValueError as e:                     # NaN or malformed statistics: the file is damaged
+        raise CheckpointDamagedError(str(e)) from e
 
 
 def _flatten(d, prefix=""):
@@ -128,15 +146,16 @@ def _flatten(d, prefix=""):
     return out
 
 
-def config_differences(saved: dict, expected: dict, ignore=()) -> list[str]:
-    """'field: checkpoint X, expected Y' for every differing leaf of two nested dicts."""
+def config_differences(saved: dict, expected: dict, ignore=(), names=("checkpoint", "expected")) -> list[str]:
+    """'field: checkpoint X, expected Y' for every differing leaf of two nested dicts (`names`
+    replaces the two labels)."""
     a, b = _flatten(saved), _flatten(expected)
     out = []
     for k in sorted(set(a) | set(b)):
         if any(k == i or k.startswith(i + ".") for i in ignore):
             continue
         if a.get(k, "<absent>") != b.get(k, "<absent>"):
-            out.append(f"{k}: checkpoint {a.get(k, '<absent>')!r}, expected {b.get(k, '<absent>')!r}")
+            out.append(f"{k}: {names[0]} {a.get(k, '<absent>')!r}, {names[1]} {b.get(k, '<absent>')!r}")
     return out
 
 
@@ -146,6 +165,62 @@ def require_same_config(directory, saved: dict, expected: dict, what: str, ignor
         shown = "; ".join(diffs[:8]) + (f"; ... ({len(diffs)} differences)" if len(diffs) > 8 else "")
         raise CheckpointMismatchError(f"checkpoint {directory} was made with another {what}: {shown}. "
                                       "Refusing to load it.")
+
+
+# ---- integrity --------------------------------------------------------------------------------
+
+def _canonical(obj) -> str:
+    return json.dumps(obj, sort_keys=True, allow_nan=True)
+
+
+def _defining(config: dict) -> dict:
+    """The config fields that define what the weights mean, as JSON reads them back."""
+    return json.loads(_canonical({k: config[k] for k in DEFINING_FIELDS if k in config}))
+
+
+def save_record(config: dict, normalizer: Normalizer | None) -> dict:
+    """The weights file's metadata: the defining config fields and the statistics' sha256."""
+    record = {META_CONFIG: _canonical(_defining(config))}
+    if normalizer is not None:
+        record[META_NORMALIZER] = hashlib.sha256(_canonical(normalizer.to_dict()).encode()).hexdigest()
+    return record
+
+
+def verify_checkpoint(directory, tensors: dict[str, torch.Tensor] | None = None) -> None:
+    """Raise CheckpointDamagedError, naming the file, unless the directory's files are what was
+    saved (see the module docstring). `tensors`: the weights file, if already read."""
+    directory = Path(directory)
+    weights, config_path, stats_path = directory / WEIGHTS_FILE, directory / CONFIG_FILE, directory / STATS_FILE
+    if tensors is None:
+        tensors = load_file(str(weights))
+    config = read_config(directory)
+    recorded = config.get("modules")
+    if not isinstance(recorded, dict) or not recorded:
+        raise CheckpointDamagedError(f"{config_path} records no module ids ('modules'); cannot verify {weights}")
+    present = sorted({k.split(".")[0] for k in tensors})
+    if present != sorted(recorded):
+        raise CheckpointDamagedError(f"{weights} is damaged: it holds modules {present}, "
+                                     f"{CONFIG_FILE} records {sorted(recorded)}. Nothing was loaded.")
+    for prefix, want in sorted(recorded.items()):
+        got = weights_id({k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+        if got != want:
+            raise CheckpointDamagedError(f"{weights} is damaged: module {prefix!r} has id {got}, {CONFIG_FILE} "
+                                         f"records {want}. Nothing was loaded.")
+    with safe_open(str(weights), framework="pt") as f:
+        meta = f.metadata() or {}
+    if META_CONFIG in meta:
+        diffs = config_differences(json.loads(meta[META_CONFIG]), _defining(config), names=("saved", "now"))
+        if diffs:
+            shown = "; ".join(diffs[:8])
+            raise CheckpointDamagedError(f"{config_path} was edited after saving: {shown}. These fields define what "
+                                         "the weights mean; restore them. Nothing was loaded.")
+    if META_NORMALIZER in meta:
+        if not stats_path.is_file():
+            raise CheckpointDamagedError(f"{stats_path} is missing; the weights were saved with statistics")
+        got = hashlib.sha256(_canonical(json.loads(stats_path.read_text())).encode()).hexdigest()
+        if got != meta[META_NORMALIZER]:
+            raise CheckpointDamagedError(f"{stats_path} differs from the statistics saved with the weights "
+                                         "(edited or damaged). Nothing was loaded.")
 
 
 def load_modules(directory, modules: dict[str, torch.nn.Module]) -> None:
@@ -173,6 +248,7 @@ def load_modules(directory, modules: dict[str, torch.nn.Module]) -> None:
         shown = "; ".join(problems[:8]) + (f"; ... ({len(problems)} problems)" if len(problems) > 8 else "")
         raise CheckpointMismatchError(f"checkpoint {directory} does not fit this configuration: {shown}. "
                                       "Nothing was loaded.")
+    verify_checkpoint(directory, tensors)
     for prefix, module in modules.items():
         module.load_state_dict({k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")},
                                strict=True)

@@ -17,6 +17,12 @@ Outputs are in physical units: the action chunk as absolute target poses (the de
 representation is added back to the current pose), the wrench chunk as the filtered sensor
 wrench predicted at each action's end; `wrench` is None for a decoder trained without "Pre".
 Sampling is seeded (`reset(seed)`): the same checkpoint, seed and observations give the same chunk.
+
+Refused with a ValueError naming the input: a malformed observation; images that are neither
+uint8 nor float in [0, 1]; a wrench or proprio value more than `input_limit_scales` training
+scales from the training centre (Normalizer.check_plausible); a task the checkpoint was not
+trained on (its `instructions`). A chunk that comes out non-finite anyway raises
+`NonFiniteOutputError`: a NaN chunk is never returned.
 """
 
 from __future__ import annotations
@@ -29,13 +35,17 @@ import numpy as np
 import torch
 
 from fawam.data.instruction import tokenize_instruction
-from fawam.data.normalize import Normalizer
+from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer
 from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
 
 OBS_KEYS = ("images", "wrench", "proprio", "instruction")
 PROPRIO_DIM = 12
+
+
+class NonFiniteOutputError(ValueError):
+    """The networks produced NaN or inf for an accepted observation; the chunk is not returned."""
 
 
 def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
@@ -54,6 +64,34 @@ def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
     if preset.action.proprio_dim != PROPRIO_DIM or preset.action.action_dim != 6:
         raise ValueError(f"the action decoder must take proprio [{PROPRIO_DIM}] and output 6-D actions, "
                          f"got proprio_dim {preset.action.proprio_dim}, action_dim {preset.action.action_dim}")
+
+
+def check_instructions(instructions: dict, tasks: tuple) -> None:
+    """The trained tasks (the instructions' keys) must be non-empty and in the task vocabulary."""
+    if not instructions:
+        raise ValueError("the policy records no trained task (instructions is empty): it cannot name a task id")
+    unknown = sorted(set(instructions) - set(tasks))
+    if unknown:
+        raise ValueError(f"instructions name task(s) {unknown} outside the task vocabulary {list(tasks)}")
+
+
+def check_image(img: np.ndarray, camera: str) -> np.ndarray:
+    """uint8 [0, 255] or float in [0, 1]; any other dtype (int64, bool) has no agreed scale."""
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype.kind != "f":
+        raise ValueError(f"obs['images'][{camera!r}] has dtype {img.dtype}; give uint8 [0, 255] or float in [0, 1]")
+    if img.min() < 0 or img.max() > 1:
+        raise ValueError(f"obs['images'][{camera!r}] is float outside [0, 1] (give uint8 or [0, 1] floats)")
+    return img
+
+
+def require_finite(chunk: np.ndarray | None, what: str) -> np.ndarray | None:
+    if chunk is not None and not np.all(np.isfinite(chunk)):
+        steps = sorted({int(i) for i in np.argwhere(~np.isfinite(chunk))[:, 0]})
+        raise NonFiniteOutputError(f"FawamPolicy: the {what} contains NaN or inf (at steps {steps[:8]}); "
+                                   "it is not returned")
+    return chunk
 
 
 def build_models(preset: ModelPreset) -> dict[str, torch.nn.Module]:
@@ -77,14 +115,19 @@ def _move(x, src, dst):
 class FawamPolicy:
     def __init__(self, preset: ModelPreset, windows: WindowConfig, normalizer: Normalizer,
                  instructions: dict[str, str], models: dict[str, torch.nn.Module], action_steps: int = 10,
-                 seed: int = 0, device: str | torch.device = "cpu"):
+                 seed: int = 0, device: str | torch.device = "cpu",
+                 input_limit_scales: float = DEFAULT_INPUT_LIMIT_SCALES):
         check_compatible(preset, windows)
+        check_instructions(instructions, windows.tasks)
+        if not input_limit_scales > 0:
+            raise ValueError(f"input_limit_scales must be > 0 (math.inf disables the check), got {input_limit_scales}")
         for name in ("latent", "action", "proprio", "wrench"):
             if name not in normalizer:
                 raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
         self.preset, self.windows, self.normalizer = preset, windows, normalizer
         self.instructions = dict(instructions)
         self._task_of = {v: k for k, v in self.instructions.items()}
+        self.input_limit_scales = float(input_limit_scales)
         self.device = torch.device(device)
         self.autoencoder = models["autoencoder"].to(self.device).eval()
         self.video = models["video"].to(self.device).eval()
@@ -96,7 +139,8 @@ class FawamPolicy:
     # ---- loading ---------------------------------------------------------------------------------
 
     @classmethod
-    def from_pretrained(cls, directory, device="cpu", seed: int = 0, action_steps: int | None = None) -> "FawamPolicy":
+    def from_pretrained(cls, directory, device="cpu", seed: int = 0, action_steps: int | None = None,
+                        input_limit_scales: float = DEFAULT_INPUT_LIMIT_SCALES) -> "FawamPolicy":
         directory = Path(directory)
         config = read_config(directory)
         if config.get("stage") != "action":
@@ -115,7 +159,8 @@ class FawamPolicy:
         models = build_models(preset)
         load_modules(directory, models)            # all or nothing
         steps = action_steps or config.get("sampling", {}).get("action_steps", 10)
-        return cls(preset, windows, normalizer, config.get("instructions", {}), models, steps, seed, device)
+        return cls(preset, windows, normalizer, config.get("instructions", {}), models, steps, seed, device,
+                   input_limit_scales)
 
     # ---- episode state -------------------------------------------------------------------------
 
@@ -154,17 +199,22 @@ class FawamPolicy:
         H, W = self.preset.image_hw
         out = {"images": {}}
         for c in self.windows.cameras:
-            img = self._array(images[c], f"'images'][{c!r}", (H, W, 3))
-            if img.dtype.kind == "f" and (img.min() < 0 or img.max() > 1):
-                raise ValueError(f"obs['images'][{c!r}] is float outside [0, 1] (give uint8 or [0, 1] floats)")
-            out["images"][c] = img
+            out["images"][c] = check_image(self._array(images[c], f"'images'][{c!r}", (H, W, 3)), c)
         out["wrench"] = self._array(obs["wrench"], "'wrench'", (self.windows.wrench_window, 6))
         out["proprio"] = self._array(obs["proprio"], "'proprio'", (PROPRIO_DIM,))
+        for key in ("wrench", "proprio"):
+            self.normalizer.check_plausible(key, out[key], self.input_limit_scales, f"obs[{key!r}]")
         instr = obs["instruction"]
         if not isinstance(instr, str) or not instr.strip():
             raise ValueError(f"obs['instruction'] must be a non-empty string, got {instr!r}")
-        task = obs.get("task") or self._task_of.get(instr)
-        if task is None or task not in self.windows.tasks:
+        task = obs.get("task")
+        if isinstance(task, str) and not task:
+            task = None
+        if task is not None and not (isinstance(task, str) and task in self.instructions):
+            raise ValueError(f"obs['task'] {task!r} is not a task this policy was trained on "
+                             f"({sorted(self.instructions)})")
+        task = task or self._task_of.get(instr)
+        if task is None:
             raise ValueError(f"obs['instruction'] {instr!r} is not one this policy was trained on "
                              f"({sorted(self._task_of)}); pass obs['task'] to name the task")
         out["instruction"], out["task"] = instr, task
@@ -205,4 +255,4 @@ class FawamPolicy:
         actions = from_representation(actions, o["proprio"][:6], self.windows.action_repr)
         if wrench_pred is not None:
             wrench_pred = n.unnormalize("wrench", wrench_pred[0].double().cpu().numpy())
-        return actions, wrench_pred
+        return require_finite(actions, "action chunk"), require_finite(wrench_pred, "wrench chunk")
