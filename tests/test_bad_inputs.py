@@ -10,6 +10,8 @@ named error instead of an all-NaN chunk or a silently different model (issue: ha
 """
 
 import json
+import math
+import shutil
 
 import numpy as np
 import pytest
@@ -17,7 +19,7 @@ import torch
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from safetensors.torch import load_file, save_file
-from test_policy import INSTRUCTION, make_obs, make_policy, save_policy
+from test_policy import make_obs, make_policy, save_policy
 
 from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer, OutOfRangeError, Stats
 from fawam.policies.checkpoint import FORMAT, CheckpointDamagedError, load_modules
@@ -40,8 +42,6 @@ def checkpoint(policy, tmp_path_factory):
 
 
 def copy_of(checkpoint, tmp_path):
-    import shutil
-
     return shutil.copytree(checkpoint, tmp_path / "copy")
 
 
@@ -120,6 +120,14 @@ def test_a_non_finite_chunk_is_an_error_never_returned(policy, monkeypatch):
     monkeypatch.setattr(policy.action, "sample", lambda *a, **k: (torch.zeros(1, 8, 6), nan))
     with pytest.raises(NonFiniteOutputError, match="wrench chunk.*NaN or inf"):
         policy.predict_chunk(make_obs())
+
+
+def test_with_the_range_check_switched_off_an_absurd_wrench_still_gives_no_nan_chunk(checkpoint):
+    policy = FawamPolicy.from_pretrained(checkpoint, input_limit_scales=math.inf)
+    obs = make_obs()
+    obs["wrench"] = np.full((60, 6), 1e30)
+    with pytest.raises(NonFiniteOutputError, match="contains NaN or inf"):
+        policy.predict_chunk(obs)
 
 
 # ---- checkpoints -------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ against the sha256 id config.json records for it (`weights_id`); config.json's f
 what the weights mean (`DEFINING_FIELDS`: stage, model sizes, windows with the action
 representation and task order, instructions) against the copy saved in the weights file's
 metadata; normalizer.json against the sha256 saved there. Checkpoints written before that
-metadata existed (format version 1 all along) still load, their module ids verified. Nothing is pickled;
+metadata was recorded (the format version is still 1) load, their module ids verified. Nothing is pickled;
 resumable training state lives next to it (fawam.train.trainer) as state dicts read with
 `torch.load(weights_only=True)`.
 """
@@ -197,12 +197,16 @@ def verify_checkpoint(directory, tensors: dict[str, torch.Tensor] | None = None)
     recorded = config.get("modules")
     if not isinstance(recorded, dict) or not recorded:
         raise CheckpointDamagedError(f"{config_path} records no module ids ('modules'); cannot verify {weights}")
-    present = sorted({k.split(".")[0] for k in tensors})
-    if present != sorted(recorded):
-        raise CheckpointDamagedError(f"{weights} is damaged: it holds modules {present}, "
-                                     f"{CONFIG_FILE} records {sorted(recorded)}. Nothing was loaded.")
+    unclaimed = sorted(k for k in tensors if not any(k.startswith(p + ".") for p in recorded))
+    if unclaimed:
+        raise CheckpointDamagedError(f"{weights} is damaged: tensors {unclaimed[:4]} belong to no module "
+                                     f"{CONFIG_FILE} records ({sorted(recorded)}). Nothing was loaded.")
     for prefix, want in sorted(recorded.items()):
-        got = weights_id({k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")})
+        sd = {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+        if not sd:
+            raise CheckpointDamagedError(f"{weights} is damaged: no tensors of module {prefix!r}, which "
+                                         f"{CONFIG_FILE} records. Nothing was loaded.")
+        got = weights_id(sd)
         if got != want:
             raise CheckpointDamagedError(f"{weights} is damaged: module {prefix!r} has id {got}, {CONFIG_FILE} "
                                          f"records {want}. Nothing was loaded.")
