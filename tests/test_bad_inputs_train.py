@@ -15,7 +15,8 @@ import pytest
 import torch
 
 from fawam.train.stages import NoHeldOutWarning, RunOptions, build_stage
-from fawam.train.trainer import DamagedCheckpointError, DamagedCheckpointWarning, Trainer, run_stage
+from fawam.policies.checkpoint import CheckpointDamagedError
+from fawam.train.trainer import CheckpointDamagedWarning, Trainer, run_stage
 from synthetic_store import write_synthetic_store
 
 FAST = {"steps": 6, "ckpt_every": 3, "log_every": 1, "eval_every": 0, "keep_checkpoints": 2}
@@ -64,7 +65,7 @@ def flip_bytes(path):
 def test_a_truncated_latest_checkpoint_resumes_from_the_older_intact_one(ae_run, tmp_path):
     run = copy_run(ae_run, tmp_path)
     truncate(run / "checkpoints" / "step_0000006" / "model.safetensors")
-    with pytest.warns(DamagedCheckpointWarning) as record:
+    with pytest.warns(CheckpointDamagedWarning) as record:
         trainer = Trainer(build_stage(ae_options(ae_run)), run, progress=False)
     message = str(record[0].message)
     assert "step_0000006 is damaged (SafetensorError" in message
@@ -77,21 +78,25 @@ def test_a_truncated_latest_checkpoint_resumes_from_the_older_intact_one(ae_run,
     assert sorted(resumed) == list(range(1, 7))
     np.testing.assert_allclose([resumed[s] for s in range(1, 7)], [original[s] for s in range(1, 7)], rtol=1e-6)
     with warnings.catch_warnings():
-        warnings.simplefilter("error", DamagedCheckpointWarning)
+        warnings.simplefilter("error", CheckpointDamagedWarning)
         assert Trainer(build_stage(ae_options(ae_run)), run, progress=False).step == 6
 
 
-@pytest.mark.parametrize("damage", ["flipped weights", "truncated optimizer", "edited step"])
+@pytest.mark.parametrize("damage", ["flipped weights", "edited config", "truncated optimizer", "edited step"])
 def test_each_part_of_a_checkpoint_is_checked_before_resuming_from_it(ae_run, tmp_path, damage):
     run = copy_run(ae_run, tmp_path)
     ckpt = run / "checkpoints" / "step_0000006"
     if damage == "flipped weights":
         flip_bytes(ckpt / "model.safetensors")
+    elif damage == "edited config":
+        config = json.loads((ckpt / "config.json").read_text())
+        config["model"]["autoencoder"]["latent_channels"] += 1
+        (ckpt / "config.json").write_text(json.dumps(config))
     elif damage == "truncated optimizer":
         truncate(ckpt / "training_state" / "optimizer.pt")
     else:
         (ckpt / "training_state" / "trainer_state.json").write_text(json.dumps({"step": 5, "epoch": 0.0}))
-    with pytest.warns(DamagedCheckpointWarning, match="step_0000006"):
+    with pytest.warns(CheckpointDamagedWarning, match="step_0000006"):
         assert Trainer(build_stage(ae_options(ae_run)), run, progress=False).step == 3
 
 
@@ -99,7 +104,7 @@ def test_with_no_intact_checkpoint_resume_stops_with_an_error_naming_the_run(ae_
     run = copy_run(ae_run, tmp_path)
     truncate(run / "checkpoints" / "step_0000006" / "model.safetensors")
     flip_bytes(run / "checkpoints" / "step_0000003" / "model.safetensors")
-    with pytest.raises(DamagedCheckpointError, match="no intact checkpoint") as e:
+    with pytest.raises(CheckpointDamagedError, match="no intact checkpoint") as e:
         Trainer(build_stage(ae_options(ae_run)), run, progress=False)
     assert str(run) in str(e.value) and "step_0000003" in str(e.value) and "step_0000006" in str(e.value)
 

@@ -56,8 +56,9 @@ import torch
 from fawam.data.store import provenance
 from safetensors.torch import load_file
 
-from fawam.policies.checkpoint import (WEIGHTS_FILE, CheckpointMismatchError, config_differences, load_modules,
-                                       read_config, save_pretrained, weights_id)
+from fawam.policies.checkpoint import (WEIGHTS_FILE, CheckpointDamagedError, CheckpointMismatchError,
+                                       config_differences, load_modules, read_config, save_pretrained,
+                                       verify_checkpoint)
 from fawam.train.data import GlobalBatches, sample_seeds
 from fawam.train.stages import Stage
 
@@ -98,11 +99,7 @@ def _set_rng_state(s: dict) -> None:
     random.setstate((s["python_version"], tuple(s["python"]), None))
 
 
-class DamagedCheckpointError(ValueError):
-    """A training checkpoint that cannot be resumed from: a file unreadable or inconsistent."""
-
-
-class DamagedCheckpointWarning(UserWarning):
+class CheckpointDamagedWarning(UserWarning):
     """A damaged training checkpoint was skipped; the run resumed from an older one."""
 
 
@@ -114,16 +111,11 @@ def checkpoint_dirs(run_dir: Path) -> list[Path]:
 
 def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
     """What a resume reads from the checkpoint at `path` (step, rng, optimiser and scheduler state),
-    after checking every part: config and weights readable, each module's weights matching the id
-    recorded at saving, the training state readable and at the step the directory is named after.
-    Raises DamagedCheckpointError naming the checkpoint and what is wrong."""
+    after checking every part: config, weights and statistics as saved (verify_checkpoint), the
+    training state readable and at the step the directory is named after. Raises
+    CheckpointDamagedError naming the checkpoint and what is wrong."""
     try:
-        config = read_config(path)
-        tensors = load_file(str(path / WEIGHTS_FILE))
-        for prefix, saved_id in config.get("modules", {}).items():
-            sd = {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
-            if weights_id(sd) != saved_id:
-                raise ValueError(f"{WEIGHTS_FILE}: the {prefix!r} weights differ from their recorded id {saved_id}")
+        verify_checkpoint(path, load_file(str(path / WEIGHTS_FILE)))
         sdir = path / STATE_DIR
         step = int(json.loads((sdir / "trainer_state.json").read_text())["step"])
         if path.name != f"step_{step:07d}":
@@ -137,7 +129,7 @@ def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
             state["scheduler"] = torch.load(sdir / "scheduler.pt", weights_only=True)
         return state
     except Exception as e:  # noqa: BLE001 - any failure to read a part means a damaged checkpoint
-        raise DamagedCheckpointError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
+        raise CheckpointDamagedError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
@@ -215,15 +207,15 @@ class Trainer:
         for path in checkpoint_dirs(self.run_dir):
             try:
                 state = read_resume_state(path, self.deepspeed)
-            except DamagedCheckpointError as e:
+            except CheckpointDamagedError as e:
                 self.damaged_checkpoints.append(str(e))
                 continue
             if self.damaged_checkpoints and self.acc.is_main_process:
                 warnings.warn(f"resuming {self.run_dir} from the older checkpoint {path.name}, skipping damaged "
-                              f"ones: {'; '.join(self.damaged_checkpoints)}", DamagedCheckpointWarning, stacklevel=3)
+                              f"ones: {'; '.join(self.damaged_checkpoints)}", CheckpointDamagedWarning, stacklevel=3)
             return path, state
         if self.damaged_checkpoints:
-            raise DamagedCheckpointError(
+            raise CheckpointDamagedError(
                 f"no intact checkpoint to resume the run in {self.run_dir}: {'; '.join(self.damaged_checkpoints)}. "
                 f"Move {self.run_dir / 'checkpoints'} aside to train afresh, or pick another --out / --run-name.")
         return None, None
