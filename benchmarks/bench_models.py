@@ -13,7 +13,8 @@ import time
 
 import torch
 
-from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT, get_preset
+from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
+from fawam.presets import model_preset
 
 
 def timings(fn, iters, warmup=3):
@@ -44,7 +45,7 @@ def main():
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    p = get_preset(args.preset)
+    p = model_preset(args.preset)
     ae, video, action = ConvAutoencoder(p.autoencoder), VideoDiT(p.video), ActionDiT(p.action)
     count = lambda m: sum(x.numel() for x in m.parameters()) / 1e6  # noqa: E731
     print(f"preset {args.preset}  threads {torch.get_num_threads()}  torch {torch.__version__}")

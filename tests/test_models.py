@@ -9,16 +9,16 @@ import json
 import pytest
 import torch
 
-from fawam.models import (ActionDiT, ConvAutoencoder, ForceEncoder, ModelPreset, VideoDiT,
-                          get_preset, MODEL_PRESETS)
+from fawam.models import ActionDiT, ConvAutoencoder, ForceEncoder, VideoDiT
 from fawam.models.flow import euler_sample, flow_loss, interpolate, sample_alpha, velocity_target
 from fawam.models.layers import DiTBlock, modulate
+from fawam.presets import MODEL_PRESETS, ModelPreset, model_preset
 
 torch.set_num_threads(1)
 
 
 def tiny():
-    return get_preset("tiny")
+    return model_preset("tiny")
 
 
 def randomise_(model, skip=(), std=0.1, seed=0):
@@ -404,15 +404,15 @@ def test_video_hidden_states_drive_the_action_decoder_end_to_end():
 
 @pytest.mark.parametrize("name", sorted(MODEL_PRESETS))
 def test_presets_round_trip_through_json(name):
-    preset = get_preset(name)
+    preset = model_preset(name)
     assert ModelPreset.from_dict(json.loads(json.dumps(preset.to_dict()))) == preset
 
 
 def test_get_preset_returns_a_private_copy_and_names_the_valid_presets():
-    get_preset("tiny").video.depth = 99
-    assert get_preset("tiny").video.depth == MODEL_PRESETS["tiny"].video.depth != 99
+    model_preset("tiny").video.depth = 99
+    assert model_preset("tiny").video.depth == MODEL_PRESETS["tiny"]().video.depth != 99
     with pytest.raises(ValueError, match="tiny"):
-        get_preset("huge")
+        model_preset("huge")
 
 
 def test_a_preset_with_mismatched_block_counts_is_refused():

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from fawam.data.normalize import Normalizer, Stats
-from fawam.models import get_preset
+from fawam.presets import model_preset
 from fawam.policies.checkpoint import CheckpointMismatchError, save_pretrained
 from fawam.policies.fawam_policy import FawamPolicy, build_models
 from fawam.presets import WINDOW_PRESETS
@@ -19,7 +19,7 @@ INSTRUCTION = "erase the ink from the whiteboard"
 
 
 def make_policy(memory_frames=1, predict_wrench=True, seed=0):
-    p = get_preset("tiny")
+    p = model_preset("tiny")
     p.video = dataclasses.replace(p.video, memory_frames=memory_frames)
     p.action = dataclasses.replace(p.action, predict_wrench=predict_wrench)
     w = dataclasses.replace(WINDOW_PRESETS["tiny"], memory_frames=memory_frames)

@@ -12,10 +12,11 @@ import torch
 
 from fawam.collect_interventions import chunk_episode, collect_interventions, make_policy, run_chunk_episode
 from fawam.data.normalize import Normalizer, Stats
-from fawam.data.store import Recorder, write_episode
+from fawam.data.recorder import Recorder
+from fawam.data.store import write_episode
 from fawam.models import ActionDiT
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
-from fawam.models.presets import get_preset as model_preset
+from fawam.presets import model_preset
 from fawam.models.residual import Corrector, CorrectorFeed, ResidualConfig, ResidualCorrector, upcoming
 from fawam.policies.checkpoint import save_pretrained, weights_id
 from fawam.sim import make_env

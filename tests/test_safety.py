@@ -9,9 +9,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fawam.runtime import ConstantPolicy, ControlLoop, ReplayPolicy, RuntimeConfig, SafetyConfig, SafetyLayer
-from fawam.runtime.safety import check_chunk, check_residual, rotation_matrix
+from fawam.runtime.safety import check_chunk, check_residual
 from fawam.sim import make_env
 from fawam.sim.robot_io import SimRobot
+from fawam.suite import rotation_matrix
 
 LO, HI = -np.array([0.3, 0.3, 0.3, 0.5, 0.5, 0.5]), np.array([0.3, 0.3, 0.4, 0.5, 0.5, 0.5])
 FLAT = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}

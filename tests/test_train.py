@@ -139,9 +139,10 @@ def test_a_later_stage_refuses_an_earlier_checkpoint_of_another_model_config(tin
 
 def test_weights_that_do_not_fit_are_refused_before_anything_is_loaded(tiny_run):
     tmp, _ = tiny_run
-    from fawam.models import ActionDiT, ConvAutoencoder, get_preset
+    from fawam.models import ActionDiT, ConvAutoencoder
+    from fawam.presets import model_preset
 
-    p = get_preset("tiny")
+    p = model_preset("tiny")
     ae = ConvAutoencoder(p.autoencoder)
     before = {k: v.clone() for k, v in ae.state_dict().items()}
     wide = ActionDiT(dataclasses.replace(p.action, hidden_dim=32))    # another size than the checkpoint

@@ -8,7 +8,8 @@ import pytest
 from fawam.data.instruction import tokenize_instruction
 from fawam.data.latents import LatentCache
 from fawam.data.normalize import Normalizer, Stats
-from fawam.data.store import Recorder, load_episode, write_episode
+from fawam.data.recorder import Recorder
+from fawam.data.store import load_episode, write_episode
 from fawam.data.windows import (EpisodeTimeline, WindowConfig, from_representation, is_heldout, select_episodes,
                                 to_representation)
 from synthetic_store import synthetic_episode, write_synthetic_store

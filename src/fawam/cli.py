@@ -21,7 +21,8 @@ def _cmd_tasks(args) -> int:
 
 def _cmd_demo(args) -> int:
     """Until the models exist: a scripted expert on one task, recorded, with video and plot."""
-    from fawam.data.store import Recorder, write_episode
+    from fawam.data.recorder import Recorder
+    from fawam.data.store import write_episode
     from fawam.data.viz import plot_episode, render_episode_video
     from fawam.sim import make_env, make_expert
     from fawam.sim.rollout import run_expert_episode
@@ -103,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("train", help="train a stage of FAWAM: ae (0), video (1), action (2), residual (3); "
                                      "--evaluate for held-out metrics")
     from fawam.train.cli_args import add_arguments as add_train_arguments
-    from fawam.train.config import STAGES
+    from fawam.presets import STAGES
     from fawam.train.residual import add_arguments as add_residual_arguments
 
     add_train_arguments(s)

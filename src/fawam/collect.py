@@ -28,7 +28,8 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, Recorder, provenance, read_meta,
+from fawam.data.recorder import Recorder
+from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, provenance, read_meta,
                               write_episode)
 from fawam.presets import COLLECT_PRESETS, get_preset
 from fawam.sim import TASK_NAMES
@@ -66,7 +67,7 @@ def _die_with_parent(parent_pid: int) -> None:
 def collect_episode(env, job: CollectJob, index: int) -> dict:
     """Run the expert for episode `index` in `env` and write it; return its summary record."""
     from fawam.sim import make_expert
-    from fawam.sim.robot import CONTROL_HZ, WRENCH_HZ
+    from fawam.suite import CONTROL_HZ, WRENCH_HZ
     from fawam.sim.rollout import run_expert_episode
     import mujoco
 

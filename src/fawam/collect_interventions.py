@@ -45,7 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, Recorder, provenance, read_meta,
+from fawam.data.recorder import Recorder
+from fawam.data.store import (EpisodeCorruptError, EpisodeExistsError, EpisodeStore, provenance, read_meta,
                               write_episode)
 
 INTERVENTION_FIRST_SEED = 500_000
@@ -207,7 +208,7 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     import mujoco
 
     from fawam.sim.operator import InterventionOperator, OperatorConfig, operator_seed
-    from fawam.sim.robot import CONTROL_HZ, WRENCH_HZ
+    from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
     seed = job.first_seed + index
     t0 = time.perf_counter()

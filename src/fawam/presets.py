@@ -1,12 +1,50 @@
-"""The one registry of presets: `tiny` (tests, minutes), `small` (the whole reproduction on
-2 CPU cores), `paper` (the paper's scale, GPU). Each part of the system reads its section."""
+"""The one registry of sizes and budgets: `tiny` (tests, minutes), `small` (the whole reproduction
+on 2 CPU cores), `paper` (the paper's scale, GPU). Each part of the system reads its section:
+collection, training windows, model sizes, training stages 0-2, the residual corrector's epochs
+and the intervention episodes per task.
+
+This module imports no torch and nothing of `fawam.train` (`import fawam.presets` stays light for
+the CLI and the torch-free runtime). The model config dataclasses live beside their torch
+modules, so the model sizes are built on request (`model_preset`).
+
+The training `paper` values are the paper's Appendix (AdamW (0.9, 0.95), eps 1e-8, wd 1e-5,
+constant LR after 1000 warmup steps, clip 1.0, batch 64, bf16, DeepSpeed ZeRO-2, 30k steps, LR
+3e-5 video, 1.5e-4 action). The paper fine-tunes a pretrained GE video model; ours starts from
+scratch, so the `small` preset uses a larger video LR (3e-4) and far fewer steps, sized to train
+stages 0-2 in <= 45 min on 2 CPU cores (benchmarks/bench_train.py measures the throughput
+behind it).
+
+Model sizes (DiT's name -> size table; SPEC 5):
+  tiny:  tests and smoke runs, milliseconds per step on one CPU thread.
+  small: the CPU reproduction; one chunk (video features once + 10 action flow steps) must take
+         <= 100 ms at batch 1 (policy level, incl. image encoding and normalisation: measured
+         45.7 ms median at one thread by benchmarks/bench_policy.py), and stages 0-2 must train
+         in <= 45 min on the shared 2 cores (benchmarks/train_small.sh: 29.9 min).
+  paper: GPU scale (GE-like widths; paper resolution 192 x 256, Appendix).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING
+
+from fawam.data.windows import WindowConfig
+
+if TYPE_CHECKING:   # the model configs live beside their torch modules; imported where built
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, VideoDiTConfig
 
 PRESET_NAMES = ("tiny", "small", "paper")
 
+
+def get_preset(table: dict, name: str):
+    if name not in table:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {list(table)}")
+    return table[name]
+
+
+# ---- collection ---------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class CollectPreset:
@@ -25,19 +63,10 @@ COLLECT_PRESETS = {
 # Evaluation seeds start far above any training seed so the two never overlap.
 EVAL_FIRST_SEED = 1_000_000
 
-
-def get_preset(table: dict, name: str):
-    if name not in table:
-        raise ValueError(f"unknown preset {name!r}; valid presets: {list(table)}")
-    return table[name]
+INTERVENTION_EPISODES = {"tiny": 2, "small": 20, "paper": 20}   # per task (paper: 20)
 
 
-# ---- training (stages 0-2) ---------------------------------------------------------------------
-# Model sizes are fawam.models.presets.MODEL_PRESETS (torch-dependent, so reached through
-# `model_preset`); windows (chunk length, memory/future strides) and stage hyper-parameters are here.
-
-from fawam.data.windows import WindowConfig  # noqa: E402
-from fawam.train.config import StageConfig, TrainPreset  # noqa: E402
+# ---- training windows (chunk length, memory/future strides) -------------------------------------
 
 WINDOW_PRESETS = {
     "tiny": WindowConfig(chunk_len=8, memory_frames=1, future_frames=1, memory_stride=8, future_stride=8),
@@ -45,6 +74,187 @@ WINDOW_PRESETS = {
                           latent_stride=3),
     "paper": WindowConfig(chunk_len=30, memory_frames=4, future_frames=4, memory_stride=30, future_stride=7),
 }
+
+
+# ---- model sizes --------------------------------------------------------------------------------
+
+@dataclass
+class ModelPreset:
+    image_hw: tuple
+    autoencoder: AutoencoderConfig
+    video: VideoDiTConfig
+    action: ActionDiTConfig
+
+    def __post_init__(self):
+        # The three stages must fit together; fail at construction, not deep inside a forward.
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError, naming the fields, when the three stages do not fit together."""
+        ds = 2 ** len(self.autoencoder.channels)
+        h, w = self.image_hw
+        if h % ds or w % ds:
+            raise ValueError(f"image_hw {self.image_hw} is not divisible by the autoencoder's {ds}x downsampling "
+                             f"({len(self.autoencoder.channels)} stages)")
+        latent_hw = (h // ds, w // ds)
+        if tuple(self.video.latent_hw) != latent_hw:
+            raise ValueError(f"video.latent_hw {tuple(self.video.latent_hw)} != {latent_hw}, the autoencoder's "
+                             f"latent size for image_hw {self.image_hw}")
+        if self.video.latent_channels != self.autoencoder.latent_channels:
+            raise ValueError(f"video.latent_channels {self.video.latent_channels} != autoencoder.latent_channels "
+                             f"{self.autoencoder.latent_channels}")
+        if self.action.depth != self.video.depth:
+            raise ValueError(f"action.depth {self.action.depth} != video.depth {self.video.depth}: the decoder "
+                             "needs one action block per video block (GE-Act)")
+        if self.action.video_dim != self.video.hidden_dim:
+            raise ValueError(f"action.video_dim {self.action.video_dim} != video.hidden_dim {self.video.hidden_dim}")
+        for name, dim, heads in (("video", self.video.hidden_dim, self.video.num_heads),
+                                 ("action", self.action.hidden_dim, self.action.num_heads)):
+            if dim % heads:
+                raise ValueError(f"{name}.hidden_dim {dim} is not divisible by {name}.num_heads {heads}")
+        if self.action.force.window < 1 or self.action.chunk_len < 1:
+            raise ValueError("action.force.window and action.chunk_len must be >= 1")
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
+
+        action = dict(d["action"])
+        action["force"] = ForceEncoderConfig(**action["force"])
+        video = dict(d["video"], latent_hw=tuple(d["video"]["latent_hw"]))
+        ae = dict(d["autoencoder"], channels=tuple(d["autoencoder"]["channels"]))
+        return cls(image_hw=tuple(d["image_hw"]), autoencoder=AutoencoderConfig(**ae),
+                   video=VideoDiTConfig(**video), action=ActionDiTConfig(**action))
+
+
+def _tiny_model() -> ModelPreset:
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
+
+    return ModelPreset(
+        image_hw=(96, 128),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(8, 16, 16)),
+        video=VideoDiTConfig(memory_frames=1, future_frames=1, latent_hw=(12, 16), patch_size=4,
+                             hidden_dim=64, depth=3, num_heads=2, vocab_size=256),
+        action=ActionDiTConfig(chunk_len=8, hidden_dim=64, depth=3, num_heads=2, video_dim=64,
+                               force=ForceEncoderConfig(hidden_dim=64, out_dim=64)),
+    )
+
+
+def _small_model() -> ModelPreset:
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
+
+    return ModelPreset(
+        image_hw=(96, 128),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(16, 32, 64)),  # ~30 img/s train, 1 thread
+        # Patch 4 (12 tokens per frame, 144 per sample): measured 37 training samples/s at one
+        # thread against 8 with patch 2 (576 tokens), on the shared 2-core machine; the world
+        # model gets 4.5x the samples within the 45 min budget, and the decoder's cross-attention
+        # over 144 tokens is cheaper at inference too.
+        video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=4,
+                             hidden_dim=192, depth=6, num_heads=3),
+        # The decoder is narrower than the video model (as GE-Act's is): its 10 flow steps per
+        # chunk cost as much as the one video forward at this width (bench_models.py).
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=96, depth=6, num_heads=2, video_dim=192,
+                               force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
+    )
+
+
+def _paper_model() -> ModelPreset:
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
+
+    return ModelPreset(
+        image_hw=(192, 256),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(64, 128, 256)),
+        video=VideoDiTConfig(memory_frames=4, future_frames=4, latent_hw=(24, 32), patch_size=2,
+                             hidden_dim=1024, depth=28, num_heads=16, vocab_size=32768),
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=512, depth=28, num_heads=8, video_dim=1024,
+                               force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
+    )
+
+
+MODEL_PRESETS: dict[str, Callable[[], ModelPreset]] = {"tiny": _tiny_model, "small": _small_model,
+                                                       "paper": _paper_model}
+
+
+def model_preset(name: str) -> ModelPreset:
+    """A fresh copy of a named model size (edit it freely, e.g. dataclasses.replace for ablations)."""
+    return get_preset(MODEL_PRESETS, name)()
+
+
+# ---- training stages 0-2 ------------------------------------------------------------------------
+
+STAGES = ("ae", "video", "action")
+MIXED_PRECISION = ("no", "bf16", "fp16")
+
+
+@dataclass
+class StageConfig:
+    steps: int = 1000
+    batch_size: int = 16              # global batch (all processes together)
+    lr: float = 3e-4
+    warmup_steps: int = 100           # linear warmup, then constant (paper)
+    betas: tuple = (0.9, 0.95)
+    eps: float = 1e-8
+    weight_decay: float = 1e-5
+    grad_clip: float = 1.0
+    mixed_precision: str = "no"       # "bf16" for the paper preset on GPUs
+    log_every: int = 10               # metrics.csv row every n steps
+    ckpt_every: int = 200             # resumable checkpoint every n steps (and at the end)
+    keep_checkpoints: int = 2         # older step checkpoints are deleted
+    eval_every: int = 0               # held-out loss every n steps (0: only at the end)
+    eval_samples: int = 64            # held-out windows for that loss (fixed, seeded)
+    anchor_stride: int = 1            # stages 1-2: every n-th frame starts a window
+    ae_frame_stride: int = 4          # stage 0: every n-th frame of every view goes in the image pool
+    seed: int = 0
+
+    def validate(self) -> None:
+        for name in ("steps", "batch_size", "log_every", "ckpt_every", "keep_checkpoints", "eval_samples",
+                     "anchor_stride", "ae_frame_stride"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"StageConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or self.warmup_steps < 0 or self.grad_clip < 0 or self.eval_every < 0:
+            raise ValueError("lr must be > 0 and warmup_steps, grad_clip, eval_every >= 0")
+        if self.eval_every and self.eval_every % self.log_every:
+            raise ValueError(f"eval_every {self.eval_every} must be a multiple of log_every {self.log_every} "
+                             "(the held-out loss is written on a metrics row)")
+        if self.mixed_precision not in MIXED_PRECISION:
+            raise ValueError(f"mixed_precision {self.mixed_precision!r} not in {MIXED_PRECISION}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "StageConfig":
+        known = {f.name for f in fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise ValueError(f"unknown StageConfig fields {sorted(extra)}")
+        d = dict(d)
+        if "betas" in d:
+            d["betas"] = tuple(d["betas"])
+        return cls(**d)
+
+
+# Fields that may change when a run is resumed: they do not change what a step computes.
+RESUMABLE_CHANGES = ("steps", "log_every", "ckpt_every", "keep_checkpoints", "eval_every")
+
+
+@dataclass
+class TrainPreset:
+    ae: StageConfig = field(default_factory=StageConfig)
+    video: StageConfig = field(default_factory=StageConfig)
+    action: StageConfig = field(default_factory=StageConfig)
+    action_steps: int = 10            # Euler steps of the action decoder per chunk (sampling)
+    video_steps: int = 10             # Euler steps when the world model's future is decoded (evaluation)
+
+    def stage(self, name: str) -> StageConfig:
+        if name not in STAGES:
+            raise ValueError(f"unknown stage {name!r}; valid stages: {list(STAGES)}")
+        return getattr(self, name)
+
 
 _PAPER_STAGE = dict(batch_size=64, warmup_steps=1000, betas=(0.9, 0.95), eps=1e-8, weight_decay=1e-5, grad_clip=1.0,
                     mixed_precision="bf16", log_every=50, ckpt_every=1000, eval_every=2000, steps=30_000)
@@ -77,8 +287,6 @@ TRAIN_PRESETS = {
 }
 
 
-def model_preset(name: str):
-    """The model sizes of a preset (fawam.models.presets; imports torch)."""
-    from fawam.models.presets import get_preset as _get_model_preset
+# ---- stage 3: the residual corrector --------------------------------------------------------------
 
-    return _get_model_preset(name)
+RESIDUAL_EPOCHS = {"tiny": 3, "small": 500, "paper": 500}

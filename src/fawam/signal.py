@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal as sps
 
-WRENCH_HZ = 120.0
+from fawam.suite import WRENCH_HZ
+
 FILTER_CUTOFF_HZ = 10.0
 FILTER_ORDER = 2
 

@@ -6,9 +6,10 @@
     Recorder                                  rollout on_step hook -> episode dict
 """
 
+from fawam.data.recorder import Recorder
 from fawam.data.store import (SCHEMA_VERSION, CorruptEpisodeWarning, Episode, EpisodeCorruptError,
-                              EpisodeExistsError, EpisodeStore, Recorder, load_episode, read_meta,
-                              verify_episode, write_episode)
+                              EpisodeExistsError, EpisodeStore, load_episode, read_meta, verify_episode,
+                              write_episode)
 
 __all__ = ["SCHEMA_VERSION", "CorruptEpisodeWarning", "Episode", "EpisodeCorruptError", "EpisodeExistsError",
            "EpisodeStore", "Recorder", "load_episode", "read_meta", "verify_episode", "write_episode"]

@@ -39,24 +39,23 @@ import hashlib
 import json
 import os
 import re
-import secrets
 import shutil
 import socket
 import subprocess
-import sys
 import time
 import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 import numpy as np
+
+from fawam.files import TMP_PREFIX, atomic_dir, to_jsonable
 
 SCHEMA_VERSION = 1
 META_FILE = "meta.json"
 EPISODE_RE = re.compile(r"^episode_(\d{6,})$")
-TMP_PREFIX = ".tmp-"
 TMP_RE = re.compile(r"^\.tmp-episode_(\d+)-(?P<host>[^-]*)-(?P<pid>\d+)-[0-9a-f]+$")
 NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.]*$")
 VIDEO_CODEC = "libx264rgb"
@@ -186,22 +185,6 @@ def provenance() -> dict:
             "numpy_version": np.__version__}
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return _jsonable(x.item())
-    if isinstance(x, Path):
-        return str(x)
-    if isinstance(x, float) and not np.isfinite(x):
-        return None
-    return x
-
-
 # ---- file formats --------------------------------------------------------------------------------
 
 def _sha256(path: Path) -> str:
@@ -254,8 +237,9 @@ def _hostname() -> str:
     return re.sub(r"[^A-Za-z0-9_.]", "_", socket.gethostname())
 
 
-def _tmp_name(task_dir: Path, index: int) -> Path:
-    return task_dir / f"{TMP_PREFIX}{episode_dir_name(index)}-{_hostname()}-{os.getpid()}-{secrets.token_hex(4)}"
+def _writer_tag() -> str:
+    """`<host>-<pid>-`: in a temporary episode's name, so clean_temp can tell whose it is."""
+    return f"{_hostname()}-{os.getpid()}-"
 
 
 def write_episode(root: str | os.PathLike, episode: dict, fsync: bool = True, overwrite: bool = False) -> Path:
@@ -265,62 +249,54 @@ def write_episode(root: str | os.PathLike, episode: dict, fsync: bool = True, ov
     Raises EpisodeExistsError if that episode is already complete, unless `overwrite` (then the
     old one is swapped out after the new one is complete; for demos, not for collection)."""
     validate_episode(episode)
-    meta_in, rates = episode["meta"], episode["rates_hz"]
-    task, index = str(meta_in["task"]), int(meta_in["episode_index"])
+    task, index = str(episode["meta"]["task"]), int(episode["meta"]["episode_index"])
     task_dir = Path(root) / task
-    task_dir.mkdir(parents=True, exist_ok=True)
     final = task_dir / episode_dir_name(index)
     if final.exists() and not overwrite:
         raise EpisodeExistsError(f"episode {final} already exists; delete it to rewrite it")
-    tmp = _tmp_name(task_dir, index)
-    tmp.mkdir()
     try:
-        files, streams_meta = {}, {}
-        for group, arrays in episode["streams"].items():
-            (tmp / group).mkdir()
-            t = np.asarray(arrays["t_s"])
-            streams_meta[group] = {"rate_hz": float(rates[group]), "length": int(len(t)), "names": list(arrays),
-                                   "t0_s": float(t[0]) if len(t) else None,
-                                   "t1_s": float(t[-1]) if len(t) else None}
-            for name, arr in arrays.items():
-                arr = np.asarray(arr)
-                if is_video_stream(arr) and len(arr) > 0:
-                    rel, fmt = f"{group}/{name}.mp4", VIDEO_FORMAT
-                    _write_video(tmp / rel, arr, rates[group])
-                else:
-                    rel, fmt = f"{group}/{name}.npy", "npy"
-                    np.save(tmp / rel, np.ascontiguousarray(arr), allow_pickle=False)
-                if fsync:
-                    _fsync(tmp / rel)
-                files[rel] = {"group": group, "name": name, "format": fmt, "shape": list(arr.shape),
-                              "dtype": arr.dtype.str, "bytes": (tmp / rel).stat().st_size,
-                              "sha256": _sha256(tmp / rel)}
-        meta = {"schema_version": SCHEMA_VERSION, **_jsonable(meta_in), "episode_index": index,
-                "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "streams": streams_meta, "files": files}
-        meta.setdefault("provenance", provenance())
-        with open(tmp / META_FILE, "w") as f:
-            json.dump(meta, f, indent=1, allow_nan=False)
-            f.flush()
+        with atomic_dir(final, tag=_writer_tag(), replace=overwrite) as tmp:
+            _write_files(tmp, episode, fsync)
+    except FileExistsError as e:       # a complete one appeared meanwhile
+        raise EpisodeExistsError(f"episode {final} appeared while writing (another writer?)") from e
+    if fsync:
+        _fsync(task_dir)
+    return final
+
+
+def _write_files(tmp: Path, episode: dict, fsync: bool) -> None:
+    """Every stream file, then meta.json (its sha256 list describes complete files only)."""
+    meta_in, rates = episode["meta"], episode["rates_hz"]
+    files, streams_meta = {}, {}
+    for group, arrays in episode["streams"].items():
+        (tmp / group).mkdir()
+        t = np.asarray(arrays["t_s"])
+        streams_meta[group] = {"rate_hz": float(rates[group]), "length": int(len(t)), "names": list(arrays),
+                               "t0_s": float(t[0]) if len(t) else None,
+                               "t1_s": float(t[-1]) if len(t) else None}
+        for name, arr in arrays.items():
+            arr = np.asarray(arr)
+            if is_video_stream(arr) and len(arr) > 0:
+                rel, fmt = f"{group}/{name}.mp4", VIDEO_FORMAT
+                _write_video(tmp / rel, arr, rates[group])
+            else:
+                rel, fmt = f"{group}/{name}.npy", "npy"
+                np.save(tmp / rel, np.ascontiguousarray(arr), allow_pickle=False)
             if fsync:
-                os.fsync(f.fileno())
-        try:
-            os.rename(tmp, final)  # atomic; fails (ENOTEMPTY/EEXIST) if a complete one appeared meanwhile
-        except OSError as e:
-            if not final.exists():
-                raise
-            if not overwrite:
-                raise EpisodeExistsError(f"episode {final} appeared while writing (another writer?)") from e
-            old = _tmp_name(task_dir, index)
-            os.rename(final, old)
-            os.rename(tmp, final)
-            shutil.rmtree(old, ignore_errors=True)
+                _fsync(tmp / rel)
+            files[rel] = {"group": group, "name": name, "format": fmt, "shape": list(arr.shape),
+                          "dtype": arr.dtype.str, "bytes": (tmp / rel).stat().st_size,
+                          "sha256": _sha256(tmp / rel)}
+    meta = {"schema_version": SCHEMA_VERSION, **to_jsonable(meta_in, nonfinite_as_null=True),
+            "episode_index": int(meta_in["episode_index"]),
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "streams": streams_meta, "files": files}
+    meta.setdefault("provenance", provenance())
+    with open(tmp / META_FILE, "w") as f:
+        json.dump(meta, f, indent=1, allow_nan=False)
+        f.flush()
         if fsync:
-            _fsync(task_dir)
-        return final
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+            os.fsync(f.fileno())
 
 
 # ---- reading -------------------------------------------------------------------------------------
@@ -486,135 +462,3 @@ class EpisodeStore:
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
         return removed
-
-
-# ---- recording from a rollout --------------------------------------------------------------------
-
-class Recorder:
-    """Builds an episode dict from a rollout's `on_step(obs_before, action, info_after)` calls.
-
-    The first call (obs=None, action=None, reset info) starts the episode. Each later call adds
-    one 30 Hz frame (the observation the action was chosen from, stamped with that observation's
-    time, and the action as applied, i.e. clipped to the workspace) and the 120 Hz wrench
-    samples measured during that step. A terminal step that ended early carries fewer than 4
-    samples (unfilled slots have t_s = 0); only measured samples are kept. Extra per-frame
-    streams (intervention data) are keyword arguments, the same names every frame:
-    `rec(obs, action, info, base_action=..., corrected_action=..., gate=...)`.
-
-    `env` (optional, read duck-typed: the data layer does not import the simulator) supplies
-    the task, instruction, sim config, tare offset, action clipping and frame rate; `seed`,
-    `mode` (expert mode), `index` and `meta` go into meta.json. The wrench rate is the number
-    of wrench samples per step times the frame rate unless `wrench_hz` is given.
-    """
-
-    WRENCH_KEYS = (("wrench_raw", "raw"), ("wrench_filtered", "filtered"), ("contact_force_n", "contact_force_n"))
-
-    def __init__(self, env=None, seed: int | None = None, mode: str | None = None, index: int = 0,
-                 meta: dict | None = None, clip_action=None, frame_hz: float | None = None,
-                 wrench_hz: float | None = None):
-        self.env = getattr(env, "unwrapped", env)
-        self.clip_action = clip_action or getattr(self.env, "clip_action", None)
-        fps = (getattr(self.env, "metadata", None) or {}).get("render_fps")
-        self.frame_hz = float(frame_hz or fps or 30.0)
-        self.wrench_hz = wrench_hz
-        self.meta = {"episode_index": int(index), **({"seed": int(seed)} if seed is not None else {}),
-                     **({"expert_mode": mode} if mode is not None else {}), **(meta or {})}
-        self.reset_info: dict | None = None
-        self.last_info: dict | None = None
-
-    def __call__(self, obs: dict | None, action, info: dict, **extra) -> None:
-        if obs is None:
-            self.reset_info, self.last_info = info, info
-            self._frame_t = float(info["t_s"])
-            self._last_wrench_t = float(info["t_s"])
-            self._frames: dict[str, list] = {}
-            self._wrench: dict[str, list] = {"t_s": [], "raw": [], "filtered": [], "contact_force_n": []}
-            self._ticks_per_step = len(info.get("wrench_t_s", ())) or None
-            return
-        if self.reset_info is None:
-            raise RuntimeError("Recorder: the first call must be the reset call on_step(None, None, info)")
-        a = np.asarray(action, dtype=np.float64)
-        clipped = False
-        if self.clip_action is not None:
-            a_applied, clipped = self.clip_action(a)
-            a = np.asarray(a_applied, dtype=np.float64)
-        row = {"t_s": self._frame_t, "proprio": np.asarray(obs["proprio"]).copy(), "action": a,
-               "action_clipped": bool(clipped), "progress": float(info.get("progress", np.nan))}
-        for cam, img in (obs.get("images") or {}).items():
-            row[f"image.{cam}"] = np.array(img, dtype=np.uint8, copy=True)
-        for k, v in extra.items():
-            row[k] = np.asarray(v).copy()
-        if self._frames and set(row) != set(self._frames):
-            raise ValueError(f"Recorder: frame streams changed from {sorted(self._frames)} to {sorted(row)}")
-        for k, v in row.items():
-            self._frames.setdefault(k, []).append(v)
-        t = np.asarray(info["wrench_t_s"], dtype=np.float64)
-        keep = t > self._last_wrench_t  # measured samples of this step only
-        self._wrench["t_s"].append(t[keep])
-        for src, dst in self.WRENCH_KEYS:
-            self._wrench[dst].append(np.asarray(info[src], dtype=np.float64)[keep])
-        if keep.any():
-            self._last_wrench_t = float(t[keep][-1])
-        self._ticks_per_step = self._ticks_per_step or len(t)
-        self._frame_t = float(info["t_s"])
-        self.last_info = info
-
-    on_step = __call__
-
-    @property
-    def num_frames(self) -> int:
-        return len(self._frames.get("t_s", [])) if self.reset_info is not None else 0
-
-    def _env_meta(self) -> dict:
-        e = self.env
-        if e is None:
-            return {}
-        out = {}
-        for key, attr in (("task", "task_name"), ("instruction", "instruction")):
-            if getattr(e, attr, None):
-                out[key] = getattr(e, attr)
-        if hasattr(getattr(e, "config", None), "to_dict"):
-            out["sim_config"] = e.config.to_dict()
-        if getattr(getattr(e, "tare", None), "offset", None) is not None:
-            out["wrench_tare_offset"] = np.asarray(e.tare.offset, dtype=np.float64).tolist()  # raw - offset = tared
-        for cls in type(e).__mro__:  # the simulator's contact threshold, without importing it
-            mod = sys.modules.get(cls.__module__)
-            if hasattr(mod, "CONTACT_THRESHOLD_N"):
-                out["contact_threshold_n"] = float(mod.CONTACT_THRESHOLD_N)
-                break
-        return out
-
-    def episode(self, meta: dict | None = None) -> dict:
-        """The episode dict for `write_episode`. Outcome fields (success, failure_reason,
-        duration_s, variation, perturbation) come from the rollout's infos; env-derived fields,
-        then the constructor's, then `meta` override one another in that order."""
-        if self.num_frames == 0:
-            raise ValueError("Recorder: no frames recorded")
-        frames = {k: np.stack(v) if isinstance(v[0], np.ndarray) else np.asarray(v) for k, v in self._frames.items()}
-        frames["progress"] = frames["progress"].astype(np.float32)
-        wrench = {k: np.concatenate(v) for k, v in self._wrench.items()}
-        last, first = self.last_info, self.reset_info
-        cams = [k.split(".", 1)[1] for k in frames if k.startswith("image.")]
-        wrench_hz = float(self.wrench_hz or self.frame_hz * (self._ticks_per_step or 4))
-        rates = {"wrench": wrench_hz, "frames": self.frame_hz}
-        out_meta = {
-            "kind": "demonstration",
-            "success": bool(last.get("success", False)),
-            "failure_reason": last.get("failure_reason"),
-            "duration_s": float(last["t_s"]) - float(first["t_s"]),
-            "final_progress": float(last.get("progress", np.nan)),
-            "max_contact_force_n": float(np.max(wrench["contact_force_n"])) if len(wrench["t_s"]) else 0.0,
-            "variation": dict(first.get("variation") or {}),
-            "perturbation": dict(first["perturbation"]) if first.get("perturbation") else None,
-            "num_frames": int(len(frames["t_s"])),
-            "num_wrench": int(len(wrench["t_s"])),
-            "rates_hz": rates,
-            "cameras": cams,
-        }
-        if cams:
-            h, w = frames[f"image.{cams[0]}"].shape[1:3]
-            out_meta["image_size"] = {"width": int(w), "height": int(h)}
-        out_meta.update(self._env_meta())
-        out_meta.update(self.meta)
-        out_meta.update(meta or {})
-        return {"meta": out_meta, "rates_hz": rates, "streams": {"wrench": wrench, "frames": frames}}

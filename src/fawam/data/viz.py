@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fawam.data.store import Episode, load_episode
+from fawam.suite import CONTACT_THRESHOLD_N
 
 FORCE_COLORS = ("#d62728", "#2ca02c", "#1f77b4")   # Fx, Fy, Fz
 CHANNELS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
@@ -34,7 +35,7 @@ def _outcome(meta: dict) -> tuple[str, str]:
 
 
 def _in_contact(ep: Episode) -> np.ndarray:
-    return ep.wrench["contact_force_n"] > float(ep.meta.get("contact_threshold_n", 0.5))
+    return ep.wrench["contact_force_n"] > float(ep.meta.get("contact_threshold_n", CONTACT_THRESHOLD_N))
 
 
 def _perturbation_t(meta: dict) -> float | None:
@@ -153,7 +154,7 @@ def plot_episode(episode, out_png: str | os.PathLike) -> Path:
                frameon=False, ncol=2, bbox_to_anchor=(0.9, 0.93))
     axc = fig.add_subplot(gs[3, :], sharex=axes[0])
     axc.plot(t, w["contact_force_n"], color="k", lw=1.2, label="contact normal force (privileged)")
-    axc.axhline(float(meta.get("contact_threshold_n", 0.5)), color="0.4", ls=":", lw=0.8)
+    axc.axhline(float(meta.get("contact_threshold_n", CONTACT_THRESHOLD_N)), color="0.4", ls=":", lw=0.8)
     axc.set_ylabel("contact (N)")
     axc.set_xlabel("time (s)")
     if "progress" in ep.frames:

@@ -47,11 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from fawam.data.store import Episode, EpisodeStore, read_meta
+from fawam.suite import CAMERAS, TASK_NAMES
 
-# Task ids of the task/instruction embedding: the paper's four tasks in a fixed order, so an id
-# means the same task in every run (the store may hold any subset).
-TASK_VOCAB = ("erase_whiteboard", "peel_cucumber", "pivot_box", "wipe_vase")
-CAMERAS = ("wrist", "front", "top")
 ACTION_REPRS = ("delta", "absolute")
 POSE_DIM = 6
 
@@ -66,7 +63,7 @@ class WindowConfig:
     wrench_window: int = 60         # H_f: 0.5 s of 120 Hz filtered wrench
     action_repr: str = "delta"      # "delta" (target pose - current pose) or "absolute"
     cameras: tuple = CAMERAS
-    tasks: tuple = TASK_VOCAB
+    tasks: tuple = TASK_NAMES       # task ids of the task embedding (the store may hold any subset)
     heldout_every: int = 10         # seed % heldout_every == heldout_every - 1 -> held out
     successful_only: bool = True
     instruction_len: int = 16       # token ids per instruction

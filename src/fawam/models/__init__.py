@@ -6,17 +6,15 @@ force        force encoder Enc_f (wrench window -> c_t)
 action_dit   stage 2 force-envisioned action decoder
 flow         flow matching: interpolation, velocity target, loss, Euler sampler
 layers       AdaLN-Zero DiT block and embeddings shared by the two DiTs
-presets      tiny / small / paper sizes
 """
 
 from .action_dit import ActionDiT, ActionDiTConfig
 from .autoencoder import AutoencoderConfig, ConvAutoencoder, ImageBackbone
 from .force import ForceEncoder, ForceEncoderConfig
-from .presets import MODEL_PRESETS, ModelPreset, get_preset
 from .video_dit import VideoDiT, VideoDiTConfig
 
 __all__ = [
     "ActionDiT", "ActionDiTConfig", "AutoencoderConfig", "ConvAutoencoder", "ImageBackbone",
-    "ForceEncoder", "ForceEncoderConfig", "MODEL_PRESETS", "ModelPreset", "get_preset",
+    "ForceEncoder", "ForceEncoderConfig",
     "VideoDiT", "VideoDiTConfig",
 ]

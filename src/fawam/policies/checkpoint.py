@@ -17,15 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import uuid
 from pathlib import Path
 
 import torch
 from safetensors.torch import load_file, save_file
 
 from fawam.data.normalize import STATS_FILE, Normalizer
+from fawam.files import atomic_dir
 
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
@@ -48,24 +46,6 @@ def weights_id(state_dict: dict[str, torch.Tensor]) -> str:
     return h.hexdigest()[:16]
 
 
-def _atomic_dir(directory: Path):
-    directory = Path(directory)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = directory.parent / f".tmp-{directory.name}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
-    return tmp
-
-
-def _replace_dir(tmp: Path, directory: Path) -> None:
-    if directory.exists():
-        old = directory.parent / f".old-{directory.name}-{uuid.uuid4().hex[:8]}"
-        os.rename(directory, old)
-        os.rename(tmp, directory)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.rename(tmp, directory)
-
-
 def save_pretrained(directory, config: dict, modules: dict, normalizer: Normalizer | None = None,
                     extra_files: dict | None = None) -> Path:
     """Write config + weights (+ statistics, + `extra_files` {name: writer(path)}) atomically.
@@ -79,18 +59,13 @@ def save_pretrained(directory, config: dict, modules: dict, normalizer: Normaliz
         ids[prefix] = weights_id(sd)
         tensors.update({f"{prefix}.{k}": v for k, v in sd.items()})
     config = {"format": FORMAT, "version": VERSION, **config, "modules": ids}
-    tmp = _atomic_dir(directory)
-    try:
+    with atomic_dir(directory) as tmp:
         save_file(tensors, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT})
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=False))
         if normalizer is not None:
             normalizer.save(tmp)
         for name, writer in (extra_files or {}).items():
             writer(tmp / name)
-        _replace_dir(tmp, directory)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return directory
 
 

@@ -31,8 +31,9 @@ import torch
 from fawam.data.instruction import tokenize_instruction
 from fawam.data.normalize import Normalizer
 from fawam.data.windows import WindowConfig, from_representation
-from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
+from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
+from fawam.presets import ModelPreset
 
 OBS_KEYS = ("images", "wrench", "proprio", "instruction")
 PROPRIO_DIM = 12

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fawam.sim.robot import euler_xyz_to_mat
+from fawam.suite import rotation_matrix
 
 SCRIPTED_PREFIX = "scripted"
 
@@ -53,10 +53,10 @@ class _PlannedTool:
         return self.velocity.copy()
 
     def tool_rotation(self) -> np.ndarray:
-        return euler_xyz_to_mat(self.pose[3:])
+        return rotation_matrix(self.pose[3:])
 
     def tool_point_world(self, p_tool) -> np.ndarray:
-        return self.pose[:3] + euler_xyz_to_mat(self.pose[3:]) @ np.asarray(p_tool, dtype=np.float64)
+        return self.pose[:3] + rotation_matrix(self.pose[3:]) @ np.asarray(p_tool, dtype=np.float64)
 
 
 class ScriptedChunkPolicy:
@@ -71,8 +71,6 @@ class ScriptedChunkPolicy:
         self.mode, self.seed, self.chunk_len = mode, seed, int(chunk_len)
         self._tool = _PlannedTool(self.env)
         self.expert = make_expert(self.env.task_name, self._tool, mode=mode, seed=seed)
-        if not hasattr(self.expert, "planned_force_world"):
-            raise TypeError(f"{type(self.expert).__name__} has no planned_force_world(): cannot predict wrenches")
         self._started = False
 
     @property
@@ -105,7 +103,7 @@ class ScriptedChunkPolicy:
         for k in range(T):
             a = np.asarray(self.expert.act(o), dtype=np.float64)
             actions[k] = a
-            R = euler_xyz_to_mat(a[3:])
+            R = rotation_matrix(a[3:])
             wrenches[k, :3] = R.T @ self.expert.planned_force_world()   # sensor frame of the planned pose
             # The plan's next observation: the tool at this target, the expected wrench.
             tool.velocity = np.concatenate([(a[:3] - tool.pose[:3]) / dt, (a[3:] - tool.pose[3:]) / dt])

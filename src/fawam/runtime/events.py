@@ -12,42 +12,17 @@ rollout started, monotonic). Kinds written by the loop:
     safety_clear    a hold that ended, and how many ticks it lasted
     rollout_end     final robot status and the summary
 
-Non-finite floats are written as the strings "nan", "inf", "-inf" so every line is valid JSON.
+Non-finite floats are written as the strings "nan", "inf", "-inf" so every line is valid JSON
+(fawam.files.to_jsonable).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
-from typing import Any
 
-import numpy as np
-
-
-def to_jsonable(value: Any) -> Any:
-    """numpy scalars/arrays -> Python numbers/lists; non-finite floats -> strings."""
-    if type(value) in (str, int, bool) or value is None:   # the common cases first: this runs at 120 Hz
-        return value
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, (np.bool_, bool)):
-        return bool(value)
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        if math.isfinite(v):
-            return v
-        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-    if value is None or isinstance(value, (int, str)):
-        return value
-    return repr(value)
+from fawam.files import to_jsonable
 
 
 class EventLog:

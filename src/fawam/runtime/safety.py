@@ -45,7 +45,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from fawam.suite import rotation_matrix   # the robot interface's pose convention
 
 HOLD_REASONS = ("sample_malformed", "wrench_nonfinite", "wrench_stale", "no_chunk", "command_nonfinite",
                 "command_malformed")
@@ -169,11 +170,6 @@ def check_residual(out) -> tuple[np.ndarray | None, float, str | None]:
     if not math.isfinite(gate):
         return None, gate, "gate is not finite"
     return r, gate, None
-
-
-def rotation_matrix(angles: np.ndarray) -> np.ndarray:
-    """The robot interface's orientation convention: XYZ hinge angles, R = Rx(a) Ry(b) Rz(c)."""
-    return Rotation.from_euler("XYZ", angles).as_matrix()
 
 
 def _limit_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, bool]:

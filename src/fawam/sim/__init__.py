@@ -6,16 +6,17 @@ import importlib
 
 import gymnasium as gym
 
-# task name -> (module, env class, expert class, gymnasium id)
-TASKS: dict[str, tuple[str, str, str, str]] = {
-    "erase_whiteboard": ("fawam.sim.tasks.erase_whiteboard", "EraseWhiteboardEnv", "EraseWhiteboardExpert",
-                         "fawam/EraseWhiteboard-v0"),
-    "peel_cucumber": ("fawam.sim.tasks.peel_cucumber", "PeelCucumberEnv", "PeelCucumberExpert",
-                      "fawam/PeelCucumber-v0"),
-    "pivot_box": ("fawam.sim.tasks.pivot_box", "PivotBoxEnv", "PivotBoxExpert", "fawam/PivotBox-v0"),
-    "wipe_vase": ("fawam.sim.tasks.wipe_vase", "WipeVaseEnv", "WipeVaseExpert", "fawam/WipeVase-v0"),
-}
-TASK_NAMES = tuple(TASKS)
+from fawam.suite import TASK_NAMES
+
+
+def _task_entry(task: str) -> tuple[str, str, str, str]:
+    """(module, env class, expert class, gymnasium id) of a task, by the suite's naming rule:
+    `pivot_box` lives in fawam.sim.tasks.pivot_box as PivotBoxEnv and PivotBoxExpert."""
+    camel = "".join(word.capitalize() for word in task.split("_"))
+    return f"fawam.sim.tasks.{task}", f"{camel}Env", f"{camel}Expert", f"fawam/{camel}-v0"
+
+
+TASKS: dict[str, tuple[str, str, str, str]] = {task: _task_entry(task) for task in TASK_NAMES}
 
 
 def _resolve(task: str) -> tuple:

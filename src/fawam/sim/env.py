@@ -27,13 +27,12 @@ import numpy as np
 from gymnasium import spaces
 
 from fawam.signal import Tare, WrenchFilter
-from fawam.sim.robot import (CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ, WRENCH_PER_CONTROL,
-                             ImpedanceGains, ToolSpec, euler_xyz_to_mat, robot_xml)
+from fawam.sim.robot import JOINTS, ImpedanceGains, ToolSpec, robot_xml
 from fawam.sim.sensors import WrenchNoise, WrenchSensor
+from fawam.suite import (CAMERAS, CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
+                         WRENCH_PER_CONTROL, rotation_matrix)
 
-CAMERAS = ("wrist", "front", "top")
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
-CONTACT_THRESHOLD_N = 0.5
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
 
 
@@ -116,6 +115,11 @@ class ContactTaskEnv(gym.Env):
     perturbation_time_range_s: tuple[float, float] = (4.0, 8.0)
     perturbation_duration_s: float = 0.5
     max_force_n: float = 60.0
+    # The contact force the task wants, the intervention operator's band ((0, inf): no contact
+    # wanted), and the force its expert presses with, the operator's target; either may be a
+    # property that follows the task (Pivot Box: 14 N, then 6 N, then none).
+    force_band_n: tuple[float, float] = (0.0, np.inf)
+    nominal_force_n: float = 0.0
     jam_force_n: float = np.inf      # the tool jams when its force on the task object stays above
     jam_time_s: float = 0.25         # this for this long (the task reports it via track_jam)
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
@@ -159,6 +163,16 @@ class ContactTaskEnv(gym.Env):
         """Privileged geometry (true values) for the scripted experts and the operator."""
         raise NotImplementedError
 
+    def contact_gap(self) -> tuple[float, np.ndarray]:
+        """(signed distance m of the tool from the true surface, the surface's outward unit normal):
+        what the operator sees of a contact that is missed or too deep."""
+        raise NotImplementedError
+
+    def contact_place_error(self) -> tuple[float, np.ndarray | None]:
+        """(error m, unit direction) from where on the surface the tool should push; (0, None), the
+        default, for tasks where any place on the surface will do (all but Pivot Box)."""
+        return 0.0, None
+
     # ---- construction ----------------------------------------------------------------------
     def __init__(self, config: SimConfig | None = None, render_mode: str | None = None, **overrides):
         config = config or SimConfig()
@@ -173,10 +187,8 @@ class ContactTaskEnv(gym.Env):
                                      for g in self.tool.contact_geoms])
         if np.any(self._tool_geoms < 0):
             raise ValueError(f"{self.task_name}: tool contact geoms {self.tool.contact_geoms} not all in the model")
-        self._joint_qpos = np.array([self.model.jnt_qposadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]
-                                     for j in ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")])
-        self._joint_dof = np.array([self.model.jnt_dofadr[mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j)]
-                                    for j in ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")])
+        joints = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in JOINTS]
+        self._joint_qpos, self._joint_dof = self.model.jnt_qposadr[joints], self.model.jnt_dofadr[joints]
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "ft_site")
         self._renderer = None
         self._tick_contacts = None
@@ -242,12 +254,12 @@ class ContactTaskEnv(gym.Env):
         return self.data.qvel[self._joint_dof].copy()
 
     def tool_rotation(self) -> np.ndarray:
-        return euler_xyz_to_mat(self.tool_pose()[3:])
+        return rotation_matrix(self.tool_pose()[3:])
 
     def tool_point_world(self, p_tool: np.ndarray) -> np.ndarray:
         """A point given in the wrist frame, in world coordinates."""
         pose = self.tool_pose()
-        return pose[:3] + euler_xyz_to_mat(pose[3:]) @ np.asarray(p_tool)
+        return pose[:3] + rotation_matrix(pose[3:]) @ np.asarray(p_tool)
 
     def _gather_contacts(self) -> list[tuple[int, float, np.ndarray]]:
         """(other geom, normal force N, unit normal on the tool) for each tool contact now."""
@@ -469,19 +481,11 @@ class ContactTaskEnv(gym.Env):
         return None
 
     def _info(self, action_clipped: bool) -> dict:
-        info = {
-            "t_s": self.t_s,
-            "success": bool(self._success),
-            "failure_reason": self._done_reason,
-            "progress": float(self.progress()),
-            "action_clipped": action_clipped,
-            "in_contact": bool(self._last["contact_force_n"][-1] > CONTACT_THRESHOLD_N),
-            "max_contact_force_n": float(self._max_contact_n),
-            "variation": dict(self.variation),
-            "perturbation": dict(self.perturbation) if self.config.perturbation else None,
-        }
-        info.update(self._last)
-        return info
+        return {"t_s": self.t_s, "success": bool(self._success), "failure_reason": self._done_reason,
+                "progress": float(self.progress()), "action_clipped": action_clipped,
+                "in_contact": bool(self._last["contact_force_n"][-1] > CONTACT_THRESHOLD_N),
+                "max_contact_force_n": float(self._max_contact_n), "variation": dict(self.variation),
+                "perturbation": dict(self.perturbation) if self.config.perturbation else None, **self._last}
 
     def close(self):
         if self._renderer is not None:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fawam.sim.robot import euler_xyz_to_mat
+from fawam.suite import CONTROL_HZ, rotation_matrix
 
 EXPERT_MODES = ("privileged", "noisy", "noisy_force")
 
@@ -45,7 +45,7 @@ class ExpertConfig:
 def measured_force_world(obs: dict) -> np.ndarray:
     """Latest filtered wrist force rotated into the world frame (environment on tool)."""
     pose = obs["proprio"][:6].astype(np.float64)
-    return euler_xyz_to_mat(pose[3:]) @ obs["wrench"][-1, :3].astype(np.float64)
+    return rotation_matrix(pose[3:]) @ obs["wrench"][-1, :3].astype(np.float64)
 
 
 class PressRegulator:
@@ -64,7 +64,7 @@ class PressRegulator:
     def update(self, force_normal_n: float, in_contact_phase: bool) -> float:
         if self.cfg.force_feedback and in_contact_phase:
             err = self.force_des_n - force_normal_n
-            self.offset_m += self.cfg.force_gain_m_per_ns * err * self.dt_s * 30.0
+            self.offset_m += self.cfg.force_gain_m_per_ns * err * self.dt_s * CONTROL_HZ
             self.offset_m = float(np.clip(self.offset_m, -self.cfg.max_offset_m, self.cfg.max_offset_m))
         return self.offset_m
 
@@ -105,6 +105,11 @@ class Expert:
         pass
 
     def act(self, obs: dict) -> np.ndarray:
+        raise NotImplementedError
+
+    def planned_force_world(self) -> np.ndarray:
+        """[3] the force the plan expects from the surface on the tool now (world frame): what a
+        scripted chunk policy predicts as its wrench (fawam.policies.scripted)."""
         raise NotImplementedError
 
     def pos_noise(self) -> float:

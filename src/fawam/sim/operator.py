@@ -61,8 +61,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fawam.sim.env import CONTACT_THRESHOLD_N
+from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import ExpertConfig, PressRegulator
+from fawam.suite import CONTACT_THRESHOLD_N
 
 IDLE, WAITING, HOLDING, EASING = 0, 1, 2, 3          # operator phases (recorded per step)
 PHASE_NAMES = ("idle", "waiting", "holding", "easing")
@@ -125,10 +126,9 @@ class InterventionOperator:
 
     def __init__(self, env, config: OperatorConfig | None = None, seed: int | None = None):
         self.env = env.unwrapped
-        for attr in ("force_band_n", "nominal_force_n", "contact_gap"):
-            if not hasattr(self.env, attr):
-                raise TypeError(f"{type(self.env).__name__} lacks `{attr}`: the operator needs the task's "
-                                "force band, force target and contact_gap() hook")
+        if not isinstance(self.env, ContactTaskEnv):
+            raise TypeError(f"{type(self.env).__name__} is not a task environment: the operator needs its "
+                            "force_band_n, nominal_force_n and contact_gap() (fawam.sim.env.ContactTaskEnv)")
         self.cfg = config or OperatorConfig()
         self.cfg.validate()
         self.seed = seed
@@ -167,8 +167,7 @@ class InterventionOperator:
 
     def place_error(self) -> tuple[float, np.ndarray | None]:
         """(error m, direction) of the tool's place on the surface; (0, None) for tasks without one."""
-        hook = getattr(self.env, "contact_place_error", None)
-        return hook() if hook is not None else (0.0, None)
+        return self.env.contact_place_error()
 
     def _satisfied(self, force_n: float) -> float:
         """The force as the regulator sees it: inside the satisfied band, the target itself (no error)."""

@@ -3,10 +3,12 @@
 Three slide joints and three hinge joints carry a tool body; the F/T sensor site sits at the
 wrist (the joint-chain origin), the tool hangs below it. The chain origin is the world origin,
 so the joint positions *are* the wrist pose: position in metres and XYZ hinge angles in
-radians (R = Rx(rx) Ry(ry) Rz(rz)). A Franka in Cartesian impedance mode with a configured
-load is modelled by MuJoCo position actuators (stiffness kp, damping kv, integrated
-implicitly) plus gravity compensation of every robot body: the controller cancels the weight
-in joint space, so the wrist sensor still reads the tool's weight, as a real sensor does.
+radians (R = Rx(rx) Ry(ry) Rz(rz), fawam.suite.rotation_matrix). A Franka in Cartesian
+impedance mode with a configured load is modelled by MuJoCo position actuators (stiffness kp,
+damping kv, integrated implicitly) plus gravity compensation of every robot body: the
+controller cancels the weight in joint space, so the wrist sensor still reads the tool's
+weight, as a real sensor does. The rates (480 Hz physics, 120 Hz wrench, 30 Hz control) are
+fawam.suite's.
 """
 
 from __future__ import annotations
@@ -14,13 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-# Physics rate chosen so that 120 Hz wrench and 30 Hz frames land on whole steps.
-PHYSICS_HZ = 480.0
-WRENCH_HZ = 120.0
-CONTROL_HZ = 30.0
-STEPS_PER_WRENCH = int(PHYSICS_HZ // WRENCH_HZ)  # 4
-WRENCH_PER_CONTROL = int(WRENCH_HZ // CONTROL_HZ)  # 4
 
 JOINTS = ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")
 
@@ -48,37 +43,6 @@ class ToolSpec:
     contact_geoms: tuple[str, ...]
     wrist_camera_pos: tuple[float, float, float] = (0.0, -0.09, 0.03)
     wrist_camera_xyaxes: tuple[float, ...] = (1, 0, 0, 0, 0.55, 0.835)
-
-
-def euler_xyz_to_mat(angles: np.ndarray) -> np.ndarray:
-    """Rotation of the hinge chain: R = Rx(a) @ Ry(b) @ Rz(c)."""
-    a, b, c = angles
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
-    rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
-    ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
-    rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
-    return rx @ ry @ rz
-
-
-def rot_x(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def quat_y(theta: float) -> np.ndarray:
-    """MuJoCo (w, x, y, z) quaternion of rot_y(theta)."""
-    return np.array([np.cos(theta / 2), 0.0, np.sin(theta / 2), 0.0])
-
-
-def mat_to_euler_xyz(R: np.ndarray) -> np.ndarray:
-    """Hinge angles (a, b, c) with R = Rx(a) Ry(b) Rz(c): the inverse of euler_xyz_to_mat."""
-    b = np.arcsin(np.clip(R[0, 2], -1.0, 1.0))
-    return np.array([np.arctan2(-R[1, 2], R[2, 2]), b, np.arctan2(-R[0, 1], R[0, 0])])
 
 
 def robot_xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo: np.ndarray,

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fawam.sim.robot import CONTROL_HZ, WRENCH_HZ
+from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
-"""Training of stages 0-2 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config.
+"""Training of stages 0-2 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config
+(StageConfig / TrainPreset, in the registry fawam.presets).
 
-    config.py     StageConfig / TrainPreset dataclasses (the registry is fawam.presets)
     data.py       image pool (stage 0), latent windows (stages 1-2), step-indexed global batches
     stages.py     what each stage builds, trains, freezes and saves
     trainer.py    the loop: accelerate, checkpoints, resume, progress bar, metrics.csv

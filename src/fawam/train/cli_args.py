@@ -21,7 +21,7 @@ import os
 import sys
 
 from fawam.presets import PRESET_NAMES
-from fawam.train.config import STAGES
+from fawam.presets import STAGES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -28,11 +28,11 @@ import torch.nn as nn
 from fawam.data.latents import LatentCache
 from fawam.data.normalize import Normalizer
 from fawam.data.windows import EpisodeRef, WindowConfig, select_episodes
-from fawam.models import ActionDiT, ConvAutoencoder, ModelPreset, VideoDiT
+from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import (load_modules, read_config, read_normalizer, require_same_config,
                                        weights_id)
 from fawam.policies.fawam_policy import check_compatible
-from fawam.train.config import StageConfig, TrainPreset
+from fawam.presets import ModelPreset, StageConfig, TrainPreset
 from fawam.train.data import (ImagePool, LatentWindows, latent_stats, per_sample_draws, window_stats)
 
 

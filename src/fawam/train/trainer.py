@@ -43,7 +43,7 @@ import torch
 
 from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
                                        save_pretrained)
-from fawam.train.config import RESUMABLE_CHANGES
+from fawam.presets import RESUMABLE_CHANGES
 from fawam.train.data import GlobalBatches, sample_seeds
 from fawam.train.stages import Stage
 

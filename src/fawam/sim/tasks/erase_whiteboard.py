@@ -9,10 +9,12 @@ Success: at least 95% of the ink cells erased. Perturbation: the board is tilted
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
-from fawam.sim.robot import ToolSpec, quat_y, rot_y
+from fawam.sim.robot import ToolSpec
+from fawam.suite import WRENCH_HZ
 
 BOARD_CENTER = np.array([0.0, 0.0, 0.08])
 BOARD_HALF = (0.20, 0.15, 0.01)
@@ -24,6 +26,11 @@ INK_RGBA = np.array([0.1, 0.2, 0.8, 1.0])
 BOARD_RGBA = np.array([0.96, 0.96, 0.96, 1.0])
 ERASER_DROP_M = 0.05       # eraser centre below the wrist
 TOOL_LEN_M = ERASER_DROP_M + ERASER_HALF[2]  # wrist to eraser face
+
+
+def board_rotation(inclination: float) -> np.ndarray:
+    """Board frame to world: tilted by the inclination about the world y axis."""
+    return Rotation.from_euler("y", inclination).as_matrix()
 
 
 class EraseWhiteboardEnv(ContactTaskEnv):
@@ -88,7 +95,7 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     def _set_board(self, theta: float, height: float) -> None:
         self.board_theta, self.board_height = theta, height
         self.data.mocap_pos[self._mocap] = BOARD_CENTER + np.array([0.0, 0.0, height])
-        self.data.mocap_quat[self._mocap] = quat_y(theta)
+        self.data.mocap_quat[self._mocap] = Rotation.from_euler("y", theta).as_quat(scalar_first=True)  # (w, x, y, z)
 
     def reset_task(self, variation):
         self._set_board(variation["inclination_rad"], variation["height_m"])
@@ -101,10 +108,10 @@ class EraseWhiteboardEnv(ContactTaskEnv):
 
     # ---- task physics ----------------------------------------------------------------------
     def board_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        return BOARD_CENTER + np.array([0.0, 0.0, self.board_height]), rot_y(self.board_theta)
+        return BOARD_CENTER + np.array([0.0, 0.0, self.board_height]), board_rotation(self.board_theta)
 
     def task_tick(self, contact_n):
-        dt = 1.0 / 120.0
+        dt = 1.0 / WRENCH_HZ
         board_n, _ = self.contact_force(self._board_geom)
         self.track_jam(board_n)
         lo, hi = self.force_band_n
@@ -177,7 +184,7 @@ class EraseWhiteboardExpert(Expert):
 
     def _surface(self):
         g = self.geo
-        return g["center"] + np.array([0.0, 0.0, g["height_m"]]), rot_y(g["inclination_rad"])
+        return g["center"] + np.array([0.0, 0.0, g["height_m"]]), board_rotation(g["inclination_rad"])
 
     def planned_force_world(self) -> np.ndarray:
         """The force the plan expects from the board on the tool (world): F_des along the estimated

@@ -27,6 +27,7 @@ import numpy as np
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
 from fawam.sim.robot import ToolSpec
+from fawam.suite import WRENCH_HZ
 
 TABLE_TOP = np.array([0.0, 0.0, 0.0])   # nominal table-top centre (the mocap body origin)
 TABLE_HALF = (0.2, 0.12, 0.015)
@@ -123,7 +124,7 @@ class PeelCucumberEnv(ContactTaskEnv):
 
     # ---- task physics ----------------------------------------------------------------------
     def task_tick(self, contact_n):
-        dt = 1.0 / 120.0
+        dt = 1.0 / WRENCH_HZ
         cuke_n, _ = self.contact_force(self._cuke_geom)
         self.track_jam(cuke_n)
         lo, hi = self.force_band_n

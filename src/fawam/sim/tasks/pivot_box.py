@@ -47,6 +47,7 @@ import numpy as np
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, measured_force_world
 from fawam.sim.robot import ToolSpec
+from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
 BOX_HALF = (0.06, 0.05, 0.035)      # lying: length along x, depth along y, thickness along z
 BOX_MASS_KG = 1.8
@@ -193,7 +194,7 @@ class PivotBoxEnv(ContactTaskEnv):
         return self.data.xpos[self._box_body] + self.box_rotation() @ np.array([-BOX_HALF[0], 0.0, -BOX_HALF[2]])
 
     def task_tick(self, contact_n):
-        dt = 1.0 / 120.0
+        dt = 1.0 / WRENCH_HZ
         angle = self.box_angle()
         self._max_angle = max(self._max_angle, angle)
         frac = float(np.clip(angle / (np.pi / 2), 0.0, 1.0))
@@ -382,7 +383,7 @@ class PivotBoxExpert(Expert):
             if fb and late and f_n < self.drop_n:
                 pass   # the box is running ahead (dropping past balance): do not chase it
             elif fb and (self.phase == "pivot" or f_n > self.touch_n):
-                rate = self.gain_m_per_ns * (force_des - f_n) * 30.0
+                rate = self.gain_m_per_ns * (force_des - f_n) * CONTROL_HZ
                 lim = self.late_speed_m_s if late else self.push_speed_m_s   # slow: never chase a drop
                 self.depth += float(np.clip(rate, -self.push_speed_m_s, lim)) * dt
             elif fb:   # not touching yet: advance until the finger feels the box

@@ -31,10 +31,12 @@ degrees about the head pivot) over 0.5 s at a seeded time during the wiping.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world
-from fawam.sim.robot import ToolSpec, mat_to_euler_xyz, quat_y, rot_x, rot_y
+from fawam.sim.robot import ToolSpec
+from fawam.suite import WRENCH_HZ, rotation_angles
 
 PIVOT = np.array([-0.15, 0.0, 0.15])   # head pivot on the vase axis, world
 PIVOT_TO_CENTER_M = 0.15               # pivot to the body centre along the axis
@@ -57,7 +59,7 @@ VASE_RGBA = np.array([0.22, 0.42, 0.72, 1.0])
 
 def vase_rotation(inclination: float) -> np.ndarray:
     """Vase frame to world: a positive inclination raises the tail (+x end)."""
-    return rot_y(-inclination)
+    return Rotation.from_euler("y", -inclination).as_matrix()
 
 
 def surface_normal_local(phi: float) -> np.ndarray:
@@ -134,7 +136,7 @@ class WipeVaseEnv(ContactTaskEnv):
         R = vase_rotation(theta)
         self._vase_R, self._vase_center = R, PIVOT + R[:, 0] * PIVOT_TO_CENTER_M
         self.data.mocap_pos[self._vase_mocap] = PIVOT
-        self.data.mocap_quat[self._vase_mocap] = quat_y(-theta)
+        self.data.mocap_quat[self._vase_mocap] = Rotation.from_euler("y", -theta).as_quat(scalar_first=True)  # (w, x, y, z)
         # The tail stand carries the body's tail end from below.
         under_tail = PIVOT + R @ np.array([PIVOT_TO_CENTER_M + BODY_HALF_LEN_M, 0.0, -VASE_RADIUS_M])
         self.data.mocap_pos[self._stand_mocap] = under_tail
@@ -156,7 +158,7 @@ class WipeVaseEnv(ContactTaskEnv):
         return self._vase_center.copy(), self._vase_R.copy()
 
     def task_tick(self, contact_n):
-        dt = 1.0 / 120.0
+        dt = 1.0 / WRENCH_HZ
         # The sponge-vase pair is the only tool contact, so the total is the vase force.
         self.track_jam(contact_n)
         lo, hi = self.force_band_n
@@ -264,7 +266,8 @@ class WipeVaseExpert(Expert):
         point = self.geo["center"] + R @ (np.array([x, 0.0, 0.0]) + r * n_local)
         normal = R @ n_local
         wrist = point + normal * (TOOL_LEN_M - depth)
-        return np.concatenate([wrist, mat_to_euler_xyz(R @ rot_x(-phi))]), normal
+        sponge_R = R @ Rotation.from_euler("x", -phi).as_matrix()     # sponge normal to the surface at phi
+        return np.concatenate([wrist, rotation_angles(sponge_R)]), normal
 
     def planned_force_world(self) -> np.ndarray:
         """The force the plan expects from the vase on the sponge (world, along the estimated normal)."""
