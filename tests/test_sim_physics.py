@@ -1,11 +1,15 @@
 """Physics behaviour of the suite: the wrist sensor reads what the contact does."""
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
-from fawam.sim import make_env
+from fawam.data.windows import WindowConfig
+from fawam.sim import TASK_NAMES, TASKS, make_env
+from fawam.sim.env import SimConfig
 from fawam.sim.tasks.erase_whiteboard import BOARD_CENTER, TOOL_LEN_M, EraseWhiteboardEnv
+from fawam.suite import CAMERAS, CONTROL_HZ, rotation_angles, rotation_matrix
 
 FLAT = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}
 
@@ -119,3 +123,37 @@ def test_ticking_at_120hz_matches_stepping_at_30hz():
     np.testing.assert_array_equal(a.observation()["wrench"], b.observation()["wrench"])
     with pytest.raises(ValueError, match="non-finite"):
         a.tick(np.full(6, np.nan))
+
+
+def test_the_pose_convention_is_the_hinge_chain():
+    """suite.rotation_matrix(rx, ry, rz) = Rx Ry Rz is the tool's orientation in MuJoCo, and
+    rotation_angles inverts it."""
+    def rx(a):
+        return np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+    def ry(b):
+        return np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+
+    def rz(c):
+        return np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+
+    env = make_env("erase_whiteboard", render=False)
+    env.reset(seed=0)
+    tool = env.body_id("tool")
+    for angles in np.random.default_rng(0).uniform(-0.5, 0.5, (20, 3)):
+        R = rotation_matrix(angles)
+        np.testing.assert_allclose(R, rx(angles[0]) @ ry(angles[1]) @ rz(angles[2]), atol=1e-12)
+        np.testing.assert_allclose(rotation_angles(R), angles, atol=1e-12)
+        env.data.qpos[env._joint_qpos[3:]] = angles
+        mujoco.mj_kinematics(env.model, env.data)
+        np.testing.assert_allclose(env.data.xmat[tool].reshape(3, 3), R, atol=1e-12)
+        np.testing.assert_allclose(env.tool_rotation(), R, atol=1e-12)
+
+
+def test_the_suite_is_one_list_of_tasks_and_cameras():
+    assert tuple(TASKS) == TASK_NAMES == WindowConfig().tasks
+    assert SimConfig().cameras == CAMERAS == WindowConfig().cameras
+    for task in TASK_NAMES:
+        env = make_env(task, render=False)
+        assert env.task_name == task and gym.spec(TASKS[task][3]).entry_point.endswith(type(env).__name__)
+        assert env.metadata["render_fps"] == CONTROL_HZ and env.dt_s == 1.0 / CONTROL_HZ

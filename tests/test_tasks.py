@@ -6,7 +6,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from fawam.sim import TASK_NAMES, make_env, make_expert
-from fawam.sim.env import FAILURE_REASONS
+from fawam.sim.env import FAILURE_REASONS, ContactTaskEnv
+from fawam.sim.experts import Expert
 from fawam.sim.rollout import run_expert_episode
 
 
@@ -70,6 +71,27 @@ def test_failure_reasons_are_from_the_fixed_list(task):
         expert = make_expert(task, env, mode="noisy", seed=seed)
         info = run_expert_episode(env, expert, seed=seed)
         assert info["success"] or info["failure_reason"] in FAILURE_REASONS
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_every_task_gives_the_operator_its_force_band_target_and_contact_gap(task):
+    env = make_env(task, render=False)
+    env.reset(seed=0)
+    lo, hi = env.force_band_n
+    assert 0 < lo < env.nominal_force_n < hi < env.max_force_n
+    gap, normal = env.contact_gap()
+    assert gap > 0.0 and np.linalg.norm(normal) == pytest.approx(1.0)   # the tool starts above the surface
+    err, direction = env.contact_place_error()
+    assert (direction is None and err == 0.0) == (task != "pivot_box")
+
+
+def test_a_task_without_hooks_wants_no_contact_and_has_no_place():
+    assert ContactTaskEnv.force_band_n == (0.0, np.inf) and ContactTaskEnv.nominal_force_n == 0.0
+    assert ContactTaskEnv.contact_place_error(None) == (0.0, None)
+    with pytest.raises(NotImplementedError):
+        ContactTaskEnv.contact_gap(None)
+    with pytest.raises(NotImplementedError):
+        Expert.planned_force_world(None)
 
 
 def _same(a: dict, b: dict) -> bool:
