@@ -45,8 +45,9 @@ from typing import Any
 
 import numpy as np
 
+from fawam.files import to_jsonable
 from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires, pad_rows
-from fawam.runtime.events import EventLog, to_jsonable
+from fawam.runtime.events import EventLog
 from fawam.runtime.policy import ChunkWorker, reset_policy
 from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
 
