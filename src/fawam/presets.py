@@ -3,9 +3,9 @@ on 2 CPU cores), `paper` (the paper's scale, GPU). Each part of the system reads
 collection, training windows, model sizes, training stages 0-2, the residual corrector's epochs
 and the intervention episodes per task.
 
-This module imports no torch and nothing of `fawam.train` (`import fawam.presets` stays light for
-the CLI and the torch-free runtime). The model config dataclasses live beside their torch
-modules, so the model sizes are built on request (`model_preset`).
+Every layer reads this module, so it imports no torch and nothing of `fawam.train` (`fawam
+--help` stays fast). The model config dataclasses live beside their torch modules, so the model
+sizes are built on request (`model_preset`), importing them only then.
 
 The training `paper` values are the paper's Appendix (AdamW (0.9, 0.95), eps 1e-8, wd 1e-5,
 constant LR after 1000 warmup steps, clip 1.0, batch 64, bf16, DeepSpeed ZeRO-2, 30k steps, LR
