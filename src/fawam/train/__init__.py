@@ -1,6 +1,6 @@
-"""Training of stages 0-3 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config.
+"""Training of stages 0-3 on `accelerate` (SPEC 2, 5): one trainer, a stage = a config
+(StageConfig, in the registry fawam.presets).
 
-    config.py     StageConfig / TrainPreset dataclasses (the registry is fawam.presets)
     data.py       image pool (stage 0), latent windows (stages 1-2), corrector tensors (stage 3),
                   step-indexed global and balanced batches
     stages.py     what each of stages 0-2 builds, trains, freezes and saves

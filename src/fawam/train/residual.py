@@ -54,14 +54,13 @@ from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
-from fawam.train.config import StageConfig
+from fawam.presets import RESIDUAL_EPOCHS, StageConfig
 from fawam.train.data import BalancedBatches, TensorSet
 from fawam.train.stages import Stage
 from fawam.train.trainer import run_stage
 
 STAGE = "residual"
 ENCODER_PREFIX = "action.force_encoder"      # where a stage-2 checkpoint keeps Enc_f
-RESIDUAL_EPOCHS = {"tiny": 3, "small": 500, "paper": 500}
 TAU_REPORT = 0.8                             # gate metrics at the paper's threshold
 VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precision", "val_gate_recall")
 

@@ -50,6 +50,7 @@ import numpy as np
 import torch
 
 from fawam.data.store import provenance
+from fawam.files import write_text_atomic
 from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
                                        save_pretrained)
 from fawam.train.data import GlobalBatches, sample_seeds
@@ -98,12 +99,6 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
         return None
     path = run_dir / "checkpoints" / pointer.read_text().strip()
     return path if (path / STATE_DIR / "trainer_state.json").is_file() else None
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 class Trainer:
@@ -165,7 +160,7 @@ class Trainer:
                     raise CheckpointMismatchError(
                         f"{self.run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
                         "refusing to resume it. Pick another --out / --run-name.")
-            _write_text_atomic(run_json, json.dumps(self.config, indent=1))
+            write_text_atomic(run_json, json.dumps(self.config, indent=1))
         self.acc.wait_for_everyone()
 
     def _check_resumable(self, path: Path) -> None:
@@ -213,7 +208,7 @@ class Trainer:
 
             save_pretrained(path, self.config, self._modules(), self.stage.normalizer,
                             extra_files={STATE_DIR: write_state})
-            _write_text_atomic(ckpt_root / "latest", name)
+            write_text_atomic(ckpt_root / "latest", name)
             old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir())[:-self.cfg.keep_checkpoints]
             for p in old:
                 shutil.rmtree(p, ignore_errors=True)
