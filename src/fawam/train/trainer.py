@@ -52,10 +52,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from fawam.data.store import provenance
 from safetensors.torch import load_file
 
+from fawam.data.store import provenance
+from fawam.files import write_text_atomic
 from fawam.policies.checkpoint import (WEIGHTS_FILE, CheckpointDamagedError, CheckpointMismatchError,
                                        config_differences, load_modules, read_config, save_pretrained,
                                        verify_checkpoint)
@@ -132,12 +132,6 @@ def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
         raise CheckpointDamagedError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 class Trainer:
     def __init__(self, stage: Stage, run_dir, resume: bool = True, progress: bool = True, accelerator=None,
                  wandb_project: str | None = None):
@@ -198,7 +192,7 @@ class Trainer:
                     raise CheckpointMismatchError(
                         f"{self.run_dir} holds a run with another configuration ({'; '.join(diffs[:6])}); "
                         "refusing to resume it. Pick another --out / --run-name.")
-            _write_text_atomic(run_json, json.dumps(self.config, indent=1))
+            write_text_atomic(run_json, json.dumps(self.config, indent=1))
         self.acc.wait_for_everyone()
 
     def _newest_intact_checkpoint(self) -> tuple[Path | None, dict | None]:
@@ -263,7 +257,7 @@ class Trainer:
 
             save_pretrained(path, self.config, self._modules(), self.stage.normalizer,
                             extra_files={STATE_DIR: write_state})
-            _write_text_atomic(ckpt_root / "latest", name)
+            write_text_atomic(ckpt_root / "latest", name)
             old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir())[:-self.cfg.keep_checkpoints]
             for p in old:
                 shutil.rmtree(p, ignore_errors=True)
