@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fawam.data.store import Episode, load_episode
+from fawam.files import temp_sibling
 from fawam.suite import CONTACT_THRESHOLD_N
 
 FORCE_COLORS = ("#d62728", "#2ca02c", "#1f77b4")   # Fx, Fy, Fz
@@ -38,11 +39,11 @@ def _outcome(meta: dict) -> tuple[str, str]:
 
 @contextmanager
 def _written_atomically(path: Path):
-    """Yield a temporary name beside `path` (same suffix: it picks the format) and rename it to
-    `path` once written; on any error, remove it and the directories made for it."""
+    """Yield a temporary name beside `path` (the writer names the format: the name has no suffix)
+    and rename it to `path` once written; on any error, remove it and the directories made for it."""
     made = [d for d in (path.parent, *path.parent.parents) if not d.exists()]   # deepest first
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    tmp = temp_sibling(path)
     try:
         yield tmp
         os.replace(tmp, path)
@@ -127,7 +128,7 @@ def render_episode_video(episode, out_mp4: str | os.PathLike, scale: int = 2, cr
     Ho = Hv + Ht + (Hv + Ht) % 2
     canvas = np.zeros((Ho, Wo, 3), np.uint8)
     out_mp4 = Path(out_mp4)
-    with _written_atomically(out_mp4) as tmp, av.open(str(tmp), "w") as out:
+    with _written_atomically(out_mp4) as tmp, av.open(str(tmp), "w", format="mp4") as out:
         stream = out.add_stream("libx264", rate=int(round(ep.rate_hz("frames"))))
         stream.width, stream.height, stream.pix_fmt = Wo, Ho, "yuv420p"
         stream.options = {"crf": str(crf), "preset": "veryfast"}
@@ -198,5 +199,5 @@ def plot_episode(episode, out_png: str | os.PathLike) -> Path:
     fig.suptitle(f"{title}\n{sub}", color=color, fontsize=11)
     out_png = Path(out_png)
     with _written_atomically(out_png) as tmp:
-        fig.savefig(tmp)
+        fig.savefig(tmp, format=out_png.suffix.lstrip(".") or "png")
     return out_png
