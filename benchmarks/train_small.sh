@@ -13,9 +13,9 @@ NPROC=${NPROC:-2}
 mkdir -p "$OUT"
 if [ "$NPROC" -gt 1 ]; then
   LAUNCH=(accelerate launch --multi_gpu --num_processes "$NPROC" --num_machines 1 --mixed_precision no
-          --dynamo_backend no --main_process_port "${PORT:-29650}" -m fawam.train)
+          --dynamo_backend no --main_process_port "${PORT:-29650}" -m fawam train)
 else
-  LAUNCH=(python -m fawam.train)
+  LAUNCH=(python -m fawam train)
 fi
 for stage in ae video action; do
   t0=$(date +%s)

@@ -159,10 +159,10 @@ def test_weights_that_do_not_fit_are_refused_before_anything_is_loaded(tiny_run)
 def _cli(tmp, *args, nproc=1, port=None):
     base = ["--preset", "tiny", "--data", str(tmp / "store"), "--no-progress", "--threads", "1", *args]
     if nproc == 1:
-        return [sys.executable, "-m", "fawam.train", *base]
+        return [sys.executable, "-m", "fawam", "train", *base]
     return [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(nproc),
             "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
-            "--main_process_port", str(port), "-m", "fawam.train", *base]
+            "--main_process_port", str(port), "-m", "fawam", "train", *base]
 
 
 ENV = dict(os.environ, OMP_NUM_THREADS="1")
@@ -246,10 +246,10 @@ def test_held_out_evaluation_writes_metrics_baselines_pngs_and_provenance(tiny_r
 
 
 def test_the_cli_names_the_missing_previous_stage(tmp_path, capsys):
-    from fawam.train.cli_args import main
+    from fawam.cli import main
 
     write_synthetic_store(tmp_path / "store", seeds=(0, 9), frames=12)
-    code = main(["--stage", "action", "--preset", "tiny", "--data", str(tmp_path / "store"), "--out",
+    code = main(["train", "--stage", "action", "--preset", "tiny", "--data", str(tmp_path / "store"), "--out",
                  str(tmp_path / "run"), "--no-progress", "--threads", "1"])
     assert code == 2
     assert "needs the 'video' stage's checkpoint" in capsys.readouterr().err

@@ -1,12 +1,102 @@
-"""The `fawam` command line: demo, collect, viz, tasks."""
+"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, viz.
+
+Each subcommand's options are the fields of its config dataclass (`add_options`): a field
+`max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
+`--progress / --no-progress`, a `Literal[...]` lists its choices, a tuple takes several values; help
+texts come from the field's metadata. Hyper-parameter overrides of a preset are added with
+`optional=True`: not given means "the preset's value".
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
+import types
+import typing
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+from fawam.sim.experts import EXPERT_MODES
+from fawam.suite import TASK_NAMES
+
+# ---- options from dataclasses ----------------------------------------------------------------------
+
+
+def _unwrap_optional(tp):
+    if get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0]
+    return tp
+
+
+def add_options(parser, cls, seen: set, optional: bool = False, skip=(), title: str | None = None) -> None:
+    """Add one option per init field of the dataclass `cls` to `parser` (or a group named `title`).
+    `seen` holds the destinations already added: a field two configs share (seed, lr) is one option.
+    `optional`: every default is None ("not given"), the help names the dataclass default."""
+    target = parser.add_argument_group(title) if title else parser
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name in skip or f.name in seen:
+            continue
+        seen.add(f.name)
+        flag = "--" + f.metadata.get("flag", f.name.replace("_", "-"))
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            default = None
+        tp = _unwrap_optional(hints[f.name])
+        help_ = f.metadata.get("help", "")
+        if optional:
+            help_ = f"{help_} (default: the preset's; {default})".strip()
+        elif default is not None and not isinstance(default, bool):
+            help_ = f"{help_} (default {default})".strip()
+        kw: dict[str, Any] = {"dest": f.name, "default": None if optional else default, "help": help_}
+        origin = get_origin(tp)
+        if tp is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        elif origin is Literal:
+            kw.update(choices=get_args(tp), type=type(get_args(tp)[0]))
+        elif origin in (tuple, list) or tp in (tuple, list):
+            args = [a for a in get_args(tp) if a is not Ellipsis]
+            kw.update(nargs="+", type=args[0] if args else float)
+        elif tp in (int, float, str):
+            kw["type"] = tp
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for {tp}")
+        if "choices" in f.metadata:
+            kw["choices"] = tuple(f.metadata["choices"])
+        target.add_argument(flag, **kw)
+
+
+def options(cls, args: argparse.Namespace, **fixed):
+    """The dataclass `cls` from the parsed options (lists become tuples, as the fields declare)."""
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(args).items() if k in names}
+    return cls(**{**kw, **fixed})
+
+
+# ---- subcommands -----------------------------------------------------------------------------------
+
+@dataclass
+class DemoCommand:
+    task: str = field(default="erase_whiteboard", metadata={"help": "task of the suite", "choices": TASK_NAMES})
+    seed: int = 0
+    mode: str = field(default="privileged", metadata={"help": "scripted expert mode", "choices": EXPERT_MODES})
+    perturbation: bool = field(default=False, metadata={"help": "apply the task's mid-episode perturbation"})
+    out: str = field(default="outputs/demo", metadata={"help": "output directory"})
+
+
+@dataclass
+class VizCommand:
+    episode: str = field(default="", metadata={"help": "an episode directory of the store"})
+    out: str | None = field(default=None, metadata={"help": "output directory (default: the episode directory)"})
 
 
 def _cmd_tasks(args) -> int:
@@ -20,30 +110,31 @@ def _cmd_tasks(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    """Until the models exist: a scripted expert on one task, recorded, with video and plot."""
+    """A scripted expert on one task, recorded, with video and plot."""
     from fawam.data.recorder import Recorder
     from fawam.data.store import write_episode
     from fawam.data.viz import plot_episode, render_episode_video
     from fawam.sim import make_env, make_expert
     from fawam.sim.rollout import run_expert_episode
 
-    out = Path(args.out)
+    c = options(DemoCommand, args)
+    out = Path(c.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    env = make_env(args.task, render=True, perturbation=args.perturbation)
-    expert = make_expert(args.task, env, mode=args.mode, seed=args.seed)
-    recorder = Recorder(env, seed=args.seed, mode=args.mode)
-    info = run_expert_episode(env, expert, seed=args.seed, on_step=recorder.on_step)
+    env = make_env(c.task, render=True, perturbation=c.perturbation)
+    expert = make_expert(c.task, env, mode=c.mode, seed=c.seed)
+    recorder = Recorder(env, seed=c.seed, mode=c.mode)
+    info = run_expert_episode(env, expert, seed=c.seed, on_step=recorder.on_step)
     episode_dir = write_episode(out / "episodes", recorder.episode(), overwrite=True)
     env.close()
-    video = render_episode_video(episode_dir, out / f"{args.task}.mp4")
-    plot = plot_episode(episode_dir, out / f"{args.task}_wrench.png")
-    summary = {"task": args.task, "seed": args.seed, "mode": args.mode, "success": info["success"],
+    video = render_episode_video(episode_dir, out / f"{c.task}.mp4")
+    plot = plot_episode(episode_dir, out / f"{c.task}_wrench.png")
+    summary = {"task": c.task, "seed": c.seed, "mode": c.mode, "success": info["success"],
                "failure_reason": info["failure_reason"], "sim_time_s": round(info["t_s"], 3),
                "wall_time_s": round(time.perf_counter() - t0, 2), "episode": str(episode_dir),
                "video": str(video), "plot": str(plot)}
     print(json.dumps(summary, indent=2))
-    return 0 if info["success"] or args.mode != "privileged" else 1
+    return 0 if info["success"] or c.mode != "privileged" else 1
 
 
 def _cmd_collect(args) -> int:
@@ -55,18 +146,19 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_train(args) -> int:
-    if args.stage == "residual":
-        from fawam.train.residual import run_from_args
-    else:
-        from fawam.train.cli_args import run_from_args
-    return run_from_args(args)
+    from fawam.train.command import TrainCommand, report, run
+
+    cmd = options(TrainCommand, args)
+    report(run(cmd, {k: v for k, v in vars(args).items() if v is not None}))
+    return 0
 
 
 def _cmd_viz(args) -> int:
     from fawam.data.viz import plot_episode, render_episode_video
 
-    ep = Path(args.episode)
-    out = Path(args.out) if args.out else ep
+    c = options(VizCommand, args)
+    ep = Path(c.episode)
+    out = Path(c.out) if c.out else ep
     out.mkdir(parents=True, exist_ok=True)
     print(render_episode_video(ep, out / "episode.mp4"))
     print(plot_episode(ep, out / "wrench.png"))
@@ -74,22 +166,18 @@ def _cmd_viz(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fawam.presets import PRESET_NAMES
-    from fawam.sim import TASK_NAMES
-    from fawam.sim.experts import EXPERT_MODES
+    from fawam.presets import ResidualTrainConfig, StageConfig
+    from fawam.train.command import TrainCommand
 
-    p = argparse.ArgumentParser(prog="fawam", description="Force-aware world action models: sim suite, data, models.")
+    p = argparse.ArgumentParser(prog="fawam", description="Force-aware world action models: sim suite, data, "
+                                "models, training, runtime.")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("tasks", help="list the tasks of the suite")
     s.set_defaults(func=_cmd_tasks)
 
     s = sub.add_parser("demo", help="run the built-in simulated demo and write a video and a wrench plot")
-    s.add_argument("--task", default="erase_whiteboard", choices=TASK_NAMES)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--mode", default="privileged", choices=EXPERT_MODES)
-    s.add_argument("--perturbation", action="store_true", help="apply the task's mid-episode perturbation")
-    s.add_argument("--out", default="outputs/demo")
+    add_options(s, DemoCommand, set())
     s.set_defaults(func=_cmd_demo)
 
     s = sub.add_parser("collect", help="collect scripted-expert demonstrations (or, with --interventions, "
@@ -102,22 +190,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_collect)
 
     s = sub.add_parser("train", help="train a stage of FAWAM: ae (0), video (1), action (2), residual (3); "
-                                     "--evaluate for held-out metrics")
-    from fawam.train.cli_args import add_arguments as add_train_arguments
-    from fawam.presets import STAGES
-    from fawam.train.residual import add_arguments as add_residual_arguments
-
-    add_train_arguments(s)
-    add_residual_arguments(s)
-    for action in s._actions:  # one --stage for both trainers
-        if action.dest == "stage":
-            action.choices = (*STAGES, "residual")
-            action.help = "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector)"
+                                     "--evaluate for held-out metrics",
+                       description=sys.modules["fawam.train.command"].__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    seen: set = set()
+    add_options(s, TrainCommand, seen)
+    add_options(s, StageConfig, seen, optional=True, title="stages 0-2 hyper-parameters (override the preset)")
+    add_options(s, ResidualTrainConfig, seen, optional=True, title="stage 3 hyper-parameters (override the preset)")
     s.set_defaults(func=_cmd_train)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")
     s.add_argument("episode", help="an episode directory of the store")
-    s.add_argument("--out", help="output directory (default: the episode directory)")
+    add_options(s, VizCommand, {"episode"})
     s.set_defaults(func=_cmd_viz)
     return p
 
@@ -129,7 +213,3 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"fawam {args.command}: error: {e}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

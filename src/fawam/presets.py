@@ -238,6 +238,47 @@ class StageConfig:
         return cls(**d)
 
 
+@dataclass
+class ResidualTrainConfig:
+    """Stage 3's recipe (Appendix), in epochs; the trainer's StageConfig is derived from it."""
+
+    epochs: int = 500
+    per_class: int = 64               # 64 intervention + 64 non-intervention samples per batch
+    lr: float = 3e-4
+    betas: tuple = (0.9, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 1e-6
+    lambda_gate: float = 1.0
+    seed: int = 0
+    ckpt_every_epochs: int = 25
+    eval_every_epochs: int = 5
+    heldout_every: int = 10
+    max_steps_per_epoch: int = 0      # 0: the training set's size / batch (smoke runs cap it)
+
+    def validate(self) -> None:
+        for name in ("epochs", "per_class", "ckpt_every_epochs", "eval_every_epochs", "heldout_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"ResidualTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.lr <= 0 or self.weight_decay < 0 or self.lambda_gate < 0 or self.max_steps_per_epoch < 0:
+            raise ValueError("lr must be > 0 and weight_decay, lambda_gate, max_steps_per_epoch >= 0")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+    def stage_config(self, steps_per_epoch: int) -> StageConfig:
+        """The trainer's configuration: epochs become steps, one metrics row (and the epoch means of
+        the losses) per epoch, constant LR, no gradient clipping (the corrector's recipe has none)."""
+        spe = int(steps_per_epoch)
+        cfg = StageConfig(steps=self.epochs * spe, batch_size=2 * self.per_class, lr=self.lr, warmup_steps=0,
+                          betas=tuple(self.betas), eps=self.eps, weight_decay=self.weight_decay, grad_clip=0.0,
+                          log_every=spe, ckpt_every=self.ckpt_every_epochs * spe, keep_checkpoints=2,
+                          eval_every=self.eval_every_epochs * spe, seed=self.seed)
+        cfg.validate()
+        return cfg
+
+
 # Fields that may change when a run is resumed: they do not change what a step computes.
 RESUMABLE_CHANGES = ("steps", "log_every", "ckpt_every", "keep_checkpoints", "eval_every")
 

@@ -7,7 +7,7 @@
     residual.py   stage 3: the residual corrector on intervention episodes
     trainer.py    the loop: accelerate, checkpoints, resume, progress bar, metrics.csv
     evaluate.py   held-out metrics of a trained run (world model vs copy-last, action/wrench MSE)
-    cli_args.py   `fawam train ...`
+    command.py    `fawam train ...`: its options (fields of TrainCommand) and the dispatch
 
 Importing this package does not import torch (the CLI's --help stays fast).
 """

@@ -3,7 +3,7 @@ Appendix; SPEC 5).
 
     fawam train --stage residual --preset small --out runs/small            # FAWAM's corrector
     fawam train --stage residual --variant res_only --out runs/small        # Table 2's "Res" row
-    python -m fawam.train.residual --intervention-data data/interventions --out runs/small --epochs 500
+    fawam train --stage residual --intervention-data data/interventions --out runs/small --epochs 500
 
 Data: every intervention episode of the store (fawam.collect_interventions), every 30 Hz frame a
 sample, rebuilt exactly as the runtime's CorrectorFeed sees it (the recorded chunks give the
@@ -35,13 +35,9 @@ command runs again (more epochs may be asked for).
 
 from __future__ import annotations
 
-import argparse
 import functools
-import json
-import os
-import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +50,7 @@ from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
-from fawam.presets import RESIDUAL_EPOCHS, StageConfig
+from fawam.presets import ResidualTrainConfig
 from fawam.train.data import BalancedBatches, TensorSet
 from fawam.train.stages import Stage
 from fawam.train.trainer import run_stage
@@ -63,47 +59,6 @@ STAGE = "residual"
 ENCODER_PREFIX = "action.force_encoder"      # where a stage-2 checkpoint keeps Enc_f
 TAU_REPORT = 0.8                             # gate metrics at the paper's threshold
 VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precision", "val_gate_recall")
-
-
-@dataclass
-class ResidualTrainConfig:
-    """Stage 3's recipe (Appendix), in epochs; the trainer's StageConfig is derived from it."""
-
-    epochs: int = 500
-    per_class: int = 64               # 64 intervention + 64 non-intervention samples per batch
-    lr: float = 3e-4
-    betas: tuple = (0.9, 0.999)
-    eps: float = 1e-8
-    weight_decay: float = 1e-6
-    lambda_gate: float = 1.0
-    seed: int = 0
-    ckpt_every_epochs: int = 25
-    eval_every_epochs: int = 5
-    heldout_every: int = 10
-    max_steps_per_epoch: int = 0      # 0: the training set's size / batch (smoke runs cap it)
-
-    def validate(self) -> None:
-        for name in ("epochs", "per_class", "ckpt_every_epochs", "eval_every_epochs", "heldout_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"ResidualTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or self.weight_decay < 0 or self.lambda_gate < 0 or self.max_steps_per_epoch < 0:
-            raise ValueError("lr must be > 0 and weight_decay, lambda_gate, max_steps_per_epoch >= 0")
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["betas"] = list(self.betas)
-        return d
-
-    def stage_config(self, steps_per_epoch: int) -> StageConfig:
-        """The trainer's configuration: epochs become steps, one metrics row (and the epoch means of
-        the losses) per epoch, constant LR, no gradient clipping (the corrector's recipe has none)."""
-        spe = int(steps_per_epoch)
-        cfg = StageConfig(steps=self.epochs * spe, batch_size=2 * self.per_class, lr=self.lr, warmup_steps=0,
-                          betas=tuple(self.betas), eps=self.eps, weight_decay=self.weight_decay, grad_clip=0.0,
-                          log_every=spe, ckpt_every=self.ckpt_every_epochs * spe, keep_checkpoints=2,
-                          eval_every=self.eval_every_epochs * spe, seed=self.seed)
-        cfg.validate()
-        return cfg
 
 
 # ---- samples ---------------------------------------------------------------------------------------
@@ -372,81 +327,3 @@ def train_residual(data_root, out_dir, model_config: ResidualConfig | None = Non
     result = run_stage(stage, out_dir, resume=resume, progress=progress)
     return {**result, "run_dir": str(out_dir), "epochs": result["step"] // stage.info["steps_per_epoch"],
             "steps": result["step"], "wall_s": round(time.perf_counter() - t0, 2)}
-
-
-# ---- command line ----------------------------------------------------------------------------------
-
-def add_arguments(p: argparse.ArgumentParser, standalone: bool = False) -> None:
-    """Options of stage 3. Wired into `fawam train` (whose parser already has --preset, --out,
-    --run-name, --tasks, --seed, --lr, --resume, --threads, --no-progress) only the extras are
-    added; `standalone` adds those shared ones too."""
-    from fawam.presets import PRESET_NAMES
-
-    if standalone:
-        p.add_argument("--preset", choices=PRESET_NAMES, default="small")
-        p.add_argument("--out", help="run root (default runs/<preset>)")
-        p.add_argument("--run-name", help="directory under --out (default residual, or residual_res_only)")
-        p.add_argument("--tasks", nargs="+")
-        p.add_argument("--seed", type=int, dest="o_seed")
-        p.add_argument("--lr", type=float, dest="o_lr")
-        p.add_argument("--resume", choices=("auto", "never"), default="auto")
-        p.add_argument("--threads", type=int)
-        p.add_argument("--no-progress", action="store_true")
-    g = p.add_argument_group("residual corrector (stage 3)")
-    g.add_argument("--intervention-data", nargs="+", default=["data/interventions"],
-                   help="intervention episode store(s)")
-    g.add_argument("--variant", choices=("full", "res_only"), default="full",
-                   help="full: the paper's inputs; res_only: c_t, base actions, proprio (Table 2's 'Res')")
-    g.add_argument("--force-encoder", help="stage-2 checkpoint whose frozen encoder gives c_t, or 'fresh' "
-                                           "(default: <out>/action/final if it exists, else fresh)")
-    g.add_argument("--epochs", type=int, help="default: the preset's (tiny 3, small/paper 500)")
-    g.add_argument("--lambda-gate", type=float, default=1.0)
-    g.add_argument("--per-class", type=int, default=64, help="samples per class per batch (64 + 64)")
-    g.add_argument("--ckpt-every-epochs", type=int, default=25)
-    g.add_argument("--max-steps-per-epoch", type=int, default=0, help="cap (smoke runs); 0: the data's size")
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    from fawam.presets import get_preset, model_preset
-
-    # One thread by default: batch-128 steps of a 256-wide MLP gain nothing from more (measured here).
-    torch.set_num_threads(getattr(args, "threads", None) or 1)
-    preset = getattr(args, "preset", "small") or "small"
-    out = Path(getattr(args, "out", None) or os.path.join("runs", preset))
-    name = getattr(args, "run_name", None) or ("residual" if args.variant == "full" else f"residual_{args.variant}")
-    encoder = args.force_encoder
-    if encoder is None:
-        default = out / "action" / "final"
-        encoder = str(default) if (default / "config.json").is_file() else "fresh"
-    if encoder == "fresh":
-        print("fawam train --stage residual: no stage-2 checkpoint; c_t comes from a fresh frozen force encoder",
-              file=sys.stderr)
-    mc = ResidualConfig(variant=args.variant, force=model_preset(preset).action.force)
-    tc = ResidualTrainConfig(epochs=args.epochs or get_preset(RESIDUAL_EPOCHS, preset), per_class=args.per_class,
-                             lambda_gate=args.lambda_gate, ckpt_every_epochs=args.ckpt_every_epochs,
-                             max_steps_per_epoch=args.max_steps_per_epoch)
-    if getattr(args, "o_seed", None) is not None:
-        tc.seed = args.o_seed
-    if getattr(args, "o_lr", None) is not None:
-        tc.lr = args.o_lr
-    result = train_residual(args.intervention_data, out / name, mc, tc, force_encoder=encoder,
-                            tasks=getattr(args, "tasks", None), resume=getattr(args, "resume", "auto") == "auto",
-                            progress=not getattr(args, "no_progress", False))
-    print(json.dumps(result, indent=1))
-    return 0
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m fawam.train.residual", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p, standalone=True)
-    args = p.parse_args(argv)
-    try:
-        return run_from_args(args)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"fawam train --stage residual: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,144 @@
+"""`fawam train`: what one invocation asks for, and running it (the CLI's options are these fields).
+
+    fawam train --stage ae       --preset small --data data/demos --out runs/small
+    fawam train --stage video    --preset small --data data/demos --out runs/small
+    fawam train --stage action   --preset small --data data/demos --out runs/small
+    fawam train --stage residual --preset small --out runs/small             # the corrector (stage 3)
+    fawam train --stage residual --variant res_only --out runs/small         # Table 2's "Res" row
+    fawam train --evaluate       --preset small --data data/demos --out runs/small   # held-out metrics
+
+Stage k reads stage k-1's checkpoint from <out>/<previous stage>/final (or --init) and writes
+<out>/<stage or --run-name>/. Ablations of the decoder share stages 0-1:
+    fawam train --stage action --preset small --out runs/small --no-force-obs --run-name action_no_obs
+Stage hyper-parameters (--steps, --lr, ... for stages 0-2; --epochs, --per-class, ... for stage 3)
+override the preset's. Several processes: `accelerate launch --num_processes 2 --cpu -m fawam train
+--stage ...` (DeepSpeed ZeRO-2 + bf16 on GPUs: `--config_file configs/accelerate/paper_zero2.yaml`).
+A killed run continues where its last checkpoint left off when the same command is run again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Literal
+
+from fawam.presets import RESIDUAL_EPOCHS, STAGES, ResidualTrainConfig, StageConfig, get_preset
+
+
+def _help(text: str, **more) -> dict:
+    return {"help": text, **more}
+
+
+@dataclass
+class TrainCommand:
+    stage: Literal["ae", "video", "action", "residual"] | None = field(default=None, metadata=_help(
+        "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector)"))
+    preset: Literal["tiny", "small", "paper"] = "small"
+    data: str = field(default="data/demos", metadata=_help("episode store of the demonstrations"))
+    out: str | None = field(default=None, metadata=_help("run root (default runs/<preset>)"))
+    run_name: str | None = field(default=None, metadata=_help(
+        "directory of this stage under --out (default: the stage name; residual_res_only for that variant)"))
+    init: str | None = field(default=None, metadata=_help(
+        "the previous stage's checkpoint (default <out>/<previous stage>/final)"))
+    tasks: tuple[str, ...] | None = field(default=None, metadata=_help("train on these tasks only (default: all)"))
+    max_episodes_per_task: int | None = field(default=None, metadata=_help("cap per task and split (smoke runs)"))
+    use_force_obs: bool = field(default=True, metadata=_help(
+        "Enc_f and the force offsets ('Obs' of Table 2; --no-force-obs drops them)", flag="force-obs"))
+    predict_wrench: bool = field(default=True, metadata=_help(
+        "predict the wrench chunk ('Pre'; --no-wrench-pred: actions only)", flag="wrench-pred"))
+    action_repr: Literal["delta", "absolute"] | None = field(default=None, metadata=_help(
+        "action representation (default: the preset's, delta)"))
+    intervention_data: tuple[str, ...] = field(default=("data/interventions",), metadata=_help(
+        "stage 3: intervention episode store(s)"))
+    variant: Literal["full", "res_only"] = field(default="full", metadata=_help(
+        "stage 3: full (the paper's inputs) or res_only (c_t, base actions, proprio: Table 2's 'Res')"))
+    force_encoder: str | None = field(default=None, metadata=_help(
+        "stage 3: the stage-2 checkpoint whose frozen encoder gives c_t, or 'fresh' "
+        "(default <out>/action/final if it exists, else fresh)"))
+    resume: Literal["auto", "never"] = field(default="auto", metadata=_help(
+        "auto: continue from the run's last checkpoint if any; never: refuse an existing run"))
+    threads: int | None = field(default=None, metadata=_help(
+        "torch threads (default: cores / processes; stage 3: 1)"))
+    progress: bool = field(default=True, metadata=_help("progress bar"))
+    wandb: str | None = field(default=None, metadata=_help(
+        "also log to this Weights & Biases project (off by default; needs wandb)"))
+    evaluate: bool = field(default=False, metadata=_help(
+        "held-out evaluation of <out>/<run-name or action>/final instead of training"))
+    eval_out: str | None = field(default=None, metadata=_help("evaluation JSON (default <out>/eval_<run-name>.json)"))
+    eval_windows: int = field(default=240, metadata=_help("held-out windows evaluated"))
+    eval_pngs: int = field(default=4, metadata=_help("decoded world-model predictions saved as PNG"))
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out or os.path.join("runs", self.preset))
+
+
+def _overrides(cls, given: dict) -> dict:
+    names = {f.name for f in fields(cls)}
+    return {k: v for k, v in given.items() if k in names and v is not None}
+
+
+def run(cmd: TrainCommand, overrides: dict) -> dict:
+    """Train (or evaluate) what `cmd` asks; `overrides` are hyper-parameters given on the command
+    line (None = the preset's), StageConfig fields for stages 0-2, ResidualTrainConfig's for 3."""
+    if cmd.stage == "residual":
+        return _residual(cmd, _overrides(ResidualTrainConfig, overrides))
+    import torch
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    torch.set_num_threads(cmd.threads or max(1, (os.cpu_count() or 1) // world))
+    from fawam.train.stages import RunOptions
+
+    opts = RunOptions(stage=cmd.stage or "action", preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
+                      tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
+                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr,
+                      max_episodes_per_task=cmd.max_episodes_per_task,
+                      overrides=_overrides(StageConfig, overrides))
+    if cmd.evaluate:
+        from fawam.train.evaluate import evaluate_run
+
+        return evaluate_run(opts, out_path=cmd.eval_out, max_windows=cmd.eval_windows, pngs=cmd.eval_pngs)["summary"]
+    if cmd.stage is None:
+        raise ValueError(f"--stage is required ({', '.join(STAGES)} or residual), or --evaluate")
+    from tqdm.auto import tqdm
+
+    from fawam.train.stages import build_stage
+    from fawam.train.trainer import run_stage
+
+    interval = 0.5 if sys.stderr.isatty() else 30.0
+    progress = (lambda it: tqdm(it, desc="episodes", leave=False, mininterval=interval)) if cmd.progress else None
+    stage = build_stage(opts, progress)
+    return run_stage(stage, opts.run_dir, resume=cmd.resume == "auto", progress=cmd.progress,
+                     wandb_project=cmd.wandb)
+
+
+def _residual(cmd: TrainCommand, overrides: dict) -> dict:
+    import torch
+
+    from fawam.models.residual import ResidualConfig
+    from fawam.presets import model_preset
+    from fawam.train.residual import train_residual
+
+    # One thread by default: batch-128 steps of a 256-wide MLP gain nothing from more (measured here).
+    torch.set_num_threads(cmd.threads or 1)
+    out = cmd.out_dir
+    name = cmd.run_name or ("residual" if cmd.variant == "full" else f"residual_{cmd.variant}")
+    encoder = cmd.force_encoder
+    if encoder is None:
+        default = out / "action" / "final"
+        encoder = str(default) if (default / "config.json").is_file() else "fresh"
+    if encoder == "fresh":
+        print("fawam train --stage residual: no stage-2 checkpoint; c_t comes from a fresh frozen force encoder",
+              file=sys.stderr)
+    mc = ResidualConfig(variant=cmd.variant, force=model_preset(cmd.preset).action.force)
+    tc = ResidualTrainConfig(**{"epochs": get_preset(RESIDUAL_EPOCHS, cmd.preset), **overrides})
+    return train_residual(list(cmd.intervention_data), out / name, mc, tc, force_encoder=encoder, tasks=cmd.tasks,
+                          resume=cmd.resume == "auto", progress=cmd.progress)
+
+
+def report(result: dict) -> None:
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(result, indent=1))
