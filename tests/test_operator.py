@@ -8,10 +8,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fawam.collect_interventions import collect_interventions, make_policy, run_chunk_episode
+from fawam.collect.interventions import collect_interventions, run_intervention_episode
 from fawam.data import EpisodeStore
+from fawam.policies.load import load_policy
+from fawam.runtime import ControlLoop, RuntimeConfig
 from fawam.sim import make_env
 from fawam.sim.operator import EASING, HOLDING, IDLE, InterventionOperator, OperatorConfig, operator_seed
+from fawam.sim.robot_io import SimRobot
 from fawam.sim.tasks.peel_cucumber import TOOL_LEN_M
 
 DT = 1 / 30
@@ -21,7 +24,8 @@ class PressThenLift:
     """A constructed base policy on Peel Cucumber, from the true geometry: come down slowly onto
     the cucumber, press 4 mm (about 8 N, inside the band) while stroking, lift the command by
     `lift_m` over [t_lift, t_lower) (contact is lost: the tool hovers above the skin), then
-    lower it again over 0.5 s. A chunk policy of one step per chunk (the operator sees commands)."""
+    lower it again over 0.5 s. A chunk policy of one step per chunk (the operator sees commands),
+    run with a chunk every 30 Hz step."""
 
     def __init__(self, env, t_lift=2.5, t_lower=4.5, lift_m=0.008):
         self.env, self.t_lift, self.t_lower, self.lift_m = env, t_lift, t_lower, lift_m
@@ -47,15 +51,14 @@ class PressThenLift:
 
 
 def _rollout(policy_factory, time_limit_s=7.0, seed=3, config=None):
+    """Per 30 Hz step of a recorded intervention episode: its streams and the true contact force at its ticks."""
     env = make_env("peel_cucumber", render=False, time_limit_s=time_limit_s)
     op = InterventionOperator(env, config, seed=operator_seed(seed))
-    rows = []
-
-    def on_step(obs, action, info, **s):
-        if obs is not None:
-            rows.append({"t_s": info["t_s"] - DT, **s, "force": info["contact_force_n"].copy()})
-
-    run_chunk_episode(env, policy_factory(env), seed, operator=op, on_step=on_step)
+    ep, _ = run_intervention_episode(env, policy_factory(env), seed, op, config=RuntimeConfig(chunk_len=1))
+    f, force = ep["streams"]["frames"], ep["streams"]["wrench"]["contact_force_n"]
+    keys = ("base_action", "corrected_action", "residual", "gate", "operator_phase")
+    rows = [{"t_s": f["t_s"][i], **{k: f[k][i] for k in keys}, "force": force[4 * i:4 * i + 4]}
+            for i in range(len(f["t_s"]))]
     return rows, op
 
 
@@ -125,9 +128,11 @@ def test_operator_turns_most_scripted_noisy_failures_into_successes():
         env = make_env(task, render=False, time_limit_s=16.0)   # operator successes take <= 12 s
         c = [0, 0]
         for seed in seeds:
-            base = run_chunk_episode(env, make_policy("scripted:noisy", env, seed), seed)["success"]
+            with ControlLoop(SimRobot(env), load_policy("scripted:noisy", env)) as loop:
+                base = loop.run(seed=seed).summary["status"]["success"]
             op = InterventionOperator(env, seed=operator_seed(seed))
-            with_op = run_chunk_episode(env, make_policy("scripted:noisy", env, seed), seed, operator=op)["success"]
+            with ControlLoop(SimRobot(env), load_policy("scripted:noisy", env), hook=op) as loop:
+                with_op = loop.run(seed=seed).summary["status"]["success"]
             failures += not base
             c[0] += not base
             converted += (not base) and with_op

@@ -47,9 +47,9 @@ def _cmd_demo(args) -> int:
 
 def _cmd_collect(args) -> int:
     if args.interventions:
-        from fawam.collect_interventions import run_from_args
+        from fawam.collect.interventions import run_from_args
     else:
-        from fawam.collect import run_from_args
+        from fawam.collect.demos import run_from_args
     return run_from_args(args)
 
 
@@ -93,8 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("collect", help="collect scripted-expert demonstrations (or, with --interventions, "
                                        "policy rollouts corrected by the simulated operator) into an episode store")
-    from fawam.collect import add_arguments as add_collect_arguments
-    from fawam.collect_interventions import add_arguments as add_intervention_arguments
+    from fawam.collect.demos import add_arguments as add_collect_arguments
+    from fawam.collect.interventions import add_arguments as add_intervention_arguments
 
     add_collect_arguments(s)
     add_intervention_arguments(s)

@@ -1,5 +1,9 @@
 """Policies: models + normalisation -> action chunks (SPEC 2; STYLE: policies use models and data).
 
-    fawam_policy  FawamPolicy.from_pretrained(dir) / reset() / predict_chunk(obs)
-    checkpoint    the checkpoint directory format (config.json + model.safetensors + normalizer.json)
+    fawam_policy        FawamPolicy.from_pretrained(dir) / reset() / predict_chunk(obs)
+    residual_corrector  LearnedCorrector.from_pretrained(dir) / reset() / step(...): the stage-3
+                        corrector, and corrector_features, the one builder of its inputs
+    scripted            ScriptedChunkPolicy: a scripted expert as an open-loop chunk policy
+    load                load_policy(spec, env): `scripted:<mode>` or a checkpoint directory
+    checkpoint          the checkpoint directory format (config.json + model.safetensors + normalizer.json)
 """

@@ -116,15 +116,3 @@ class ScriptedChunkPolicy:
                  "wrench": hist.astype(np.float32), "instruction": o["instruction"]}
         return actions, wrenches
 
-
-def parse_policy_spec(spec: str) -> tuple[str, str | None]:
-    """'scripted:noisy' -> ('scripted', 'noisy'); anything else is a checkpoint path -> ('checkpoint', path)."""
-    if spec.startswith(SCRIPTED_PREFIX + ":") or spec == SCRIPTED_PREFIX:
-        from fawam.sim.experts import EXPERT_MODES
-
-        mode = spec.split(":", 1)[1] if ":" in spec else "noisy"
-        if mode not in EXPERT_MODES:
-            raise ValueError(f"policy {spec!r}: unknown scripted mode {mode!r}; valid: "
-                             f"{[f'{SCRIPTED_PREFIX}:{m}' for m in EXPERT_MODES]}")
-        return SCRIPTED_PREFIX, mode
-    return "checkpoint", spec

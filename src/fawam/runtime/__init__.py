@@ -4,17 +4,22 @@ corrector, the safety layer and a robot.
     robot.py      the robot interface (a Protocol; the simulator's SimRobot fits it structurally)
     policy.py     the chunk-policy interface, the asynchronous inference worker, trivial policies
     corrector.py  the corrector interface, NullCorrector, the gate
+    hook.py       the command hook (an operator between the policy and the safety layer)
     safety.py     bounds, motion limits, wrench limit with back-off, holds, residual cap
     events.py     the JSON-lines event log
+    config.py     RuntimeConfig: rates, gate threshold, latency mode
     loop.py       ControlLoop: 120 Hz wrench, 30 Hz frames, 10..120 Hz corrector, a chunk per second
 """
 
+from fawam.runtime.config import RuntimeConfig
 from fawam.runtime.corrector import Corrector, NullCorrector
 from fawam.runtime.events import EventLog, read_events
-from fawam.runtime.loop import ControlLoop, Rollout, RuntimeConfig
+from fawam.runtime.hook import CommandHook, StepView
+from fawam.runtime.loop import ControlLoop, Rollout
 from fawam.runtime.policy import ChunkPolicy, ConstantPolicy, ReplayPolicy
 from fawam.runtime.robot import Robot, WrenchSample
 from fawam.runtime.safety import SafetyConfig, SafetyLayer
 
-__all__ = ["ChunkPolicy", "ConstantPolicy", "ControlLoop", "Corrector", "EventLog", "NullCorrector", "ReplayPolicy",
-           "Robot", "Rollout", "RuntimeConfig", "SafetyConfig", "SafetyLayer", "WrenchSample", "read_events"]
+__all__ = ["ChunkPolicy", "CommandHook", "ConstantPolicy", "ControlLoop", "Corrector", "EventLog", "NullCorrector",
+           "ReplayPolicy", "Robot", "Rollout", "RuntimeConfig", "SafetyConfig", "SafetyLayer", "StepView",
+           "WrenchSample", "read_events"]

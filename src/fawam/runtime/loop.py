@@ -12,9 +12,12 @@ arrived chunk, runs the corrector (if due), then commands
 
     base     = chunk.actions[(k - k_obs) // 4]     (zero-order hold of the 30 Hz actions)
     executed = base + residual[step - step_c]      iff the last corrector gate > tau, else base
+    executed = hook.on_command(executed, ...)      on action-step boundaries, if a hook replaces it
     command  = safety.filter(executed)
 
-and advances the robot one wrench period, after which it reads the new sample.
+and advances the robot one wrench period, after which it reads the new sample. The command hook
+(fawam.runtime.hook; the simulated intervention operator) is optional; its replacement holds for
+the action step it was given.
 
 Chunks. Inference runs on a worker thread (`ChunkWorker`); the loop never waits for it except in
 the ideal simulation mode below. A chunk carries the tick of the observation it was computed
@@ -39,73 +42,21 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires, pad_rows
+from fawam.runtime.config import RuntimeConfig
+from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires
 from fawam.runtime.events import EventLog, to_jsonable
+from fawam.runtime.hook import StepView
 from fawam.runtime.policy import ChunkWorker, reset_policy
 from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
 
-TRACE_KEYS = ("t_s", "base", "executed", "command", "corrected", "chunk_id", "step", "sample_t_s",
+TRACE_KEYS = ("t_s", "base", "executed", "command", "corrected", "hooked", "chunk_id", "step", "sample_t_s",
               "wrench_filtered", "proprio")
-
-
-@dataclass(frozen=True)
-class RuntimeConfig:
-    corrector_hz: float = 10.0          # the paper's 10 Hz; any divisor of the wrench rate up to it
-    obs_hz: float = 30.0                # cameras + proprio
-    action_hz: float = 30.0             # rate of the chunk's actions
-    chunk_len: int = 30                 # T: actions per chunk (1 s at 30 Hz)
-    chunk_period_s: float | None = None  # time between chunk requests; None = chunk_len / action_hz
-    tau: float = 0.8                    # gate threshold: kappa = 1 iff gate > tau
-    latency_aware: bool = False         # simulated robots: inference costs its measured wall time
-    wrench_window: int = 60             # H_f: filtered samples handed to the corrector (0.5 s)
-    record_trace: bool = False          # keep per-tick arrays (tests, plots); the event log is always kept
-
-    @property
-    def period_s(self) -> float:
-        return self.chunk_period_s if self.chunk_period_s is not None else self.chunk_len / self.action_hz
-
-    def ticks(self, wrench_hz: float) -> dict[str, int]:
-        """Ticks per observation / action / corrector call / chunk request; raises if not whole."""
-        self.validate()
-        out = {}
-        for name, hz_or_s, per in (("obs", self.obs_hz, True), ("action", self.action_hz, True),
-                                   ("corrector", self.corrector_hz, True), ("chunk", self.period_s, False)):
-            n = wrench_hz / hz_or_s if per else wrench_hz * hz_or_s
-            if abs(n - round(n)) > 1e-9 or round(n) < 1:
-                what = f"{name} rate {hz_or_s} Hz" if per else f"chunk period {hz_or_s} s"
-                raise ValueError(f"{what} is not a whole number (>= 1) of {wrench_hz} Hz wrench ticks")
-            out[name] = int(round(n))
-        if out["obs"] != out["action"]:
-            raise ValueError(f"obs_hz {self.obs_hz} and action_hz {self.action_hz} must be equal (one action per frame)")
-        return out
-
-    def validate(self) -> None:
-        for name in ("corrector_hz", "obs_hz", "action_hz"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"RuntimeConfig.{name} must be positive, got {v}")
-        if self.chunk_len < 1 or self.wrench_window < 1:
-            raise ValueError("RuntimeConfig.chunk_len and wrench_window must be >= 1")
-        if not (np.isfinite(self.period_s) and self.period_s > 0):
-            raise ValueError(f"RuntimeConfig.chunk_period_s must be positive, got {self.chunk_period_s}")
-        if not np.isfinite(self.tau):
-            raise ValueError(f"RuntimeConfig.tau must be finite, got {self.tau}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RuntimeConfig":
-        known = {f.name for f in fields(cls)}
-        if set(d) - known:
-            raise ValueError(f"unknown RuntimeConfig keys {sorted(set(d) - known)}; valid: {sorted(known)}")
-        return cls(**d)
 
 
 @dataclass
@@ -145,13 +96,13 @@ def _snapshot(obs):
 class ControlLoop:
     """Runs rollouts of `policy` (+ `corrector`) on `robot` through the safety layer.
 
-        loop = ControlLoop(SimRobot(env), policy, corrector, RuntimeConfig(), SafetyConfig())
+        loop = ControlLoop(SimRobot(env), policy, corrector, RuntimeConfig(), SafetyConfig(), hook=None)
         rollout = loop.run(seed=0, duration_s=10.0, log_dir="runs/x")   # events.jsonl + summary.json
     """
 
     def __init__(self, robot, policy, corrector=None, config: RuntimeConfig | None = None,
-                 safety: SafetyConfig | None = None):
-        self.robot, self.policy = robot, policy
+                 safety: SafetyConfig | None = None, hook=None):
+        self.robot, self.policy, self.hook = robot, policy, hook
         self.corrector = corrector if corrector is not None else NullCorrector()
         self.config = config or RuntimeConfig()
         self.safety_config = safety or SafetyConfig()
@@ -178,16 +129,19 @@ class ControlLoop:
         self.safety = SafetyLayer(self.safety_config, robot.workspace_lo, robot.workspace_hi, emit=self._emit)
         n_ticks = None if duration_s is None else int(round(duration_s * self.hz))
         self._init_state()
+        robot.reset(seed=seed, options=options)      # first: a policy may read the new episode
         reset_policy(self.policy, seed)
         self.corrector.reset()
-        robot.reset(seed=seed, options=options)
+        if self.hook is not None:
+            self.hook.reset()
         self._t0_robot = robot.time_s()
         self.log.start_clock()
         self.k = 0
         self.log.emit("rollout_start", 0.0, seed=seed, options=options, config=cfg.to_dict(),
                       safety=self.safety_config.to_dict(), ticks=self.tick_of, wrench_hz=self.hz,
                       robot=type(robot).__name__, realtime=bool(robot.realtime),
-                      corrector=type(self.corrector).__name__, policy=type(self.policy).__name__, meta=meta)
+                      corrector=type(self.corrector).__name__, policy=type(self.policy).__name__,
+                      hook=type(self.hook).__name__ if self.hook is not None else None, meta=meta)
         self._ingest(robot.read_wrench(), count=False)  # the reset sample: the window's newest entry, not a tick's
         status: dict[str, Any] = {"done": False}
         try:
@@ -220,6 +174,7 @@ class ControlLoop:
         self.obs_tick, self.obs_time_s = -1, 0.0
         self.chunk: Chunk | None = None
         self.residual: Residual | None = None
+        self._hooked: np.ndarray | None = None   # the hook's command for the current action step
         self.next_request_tick = 0
         self.request_tick = -1
         self.request_obs_tick = -1
@@ -228,7 +183,8 @@ class ControlLoop:
         self.inference_s: list[float] = []
         self.counts = {"wrench_samples": 0, "observations": 0, "observe_errors": 0, "chunks_applied": 0,
                        "chunks_rejected": 0, "chunks_discarded": 0, "requests_deferred": 0, "corrector_calls": 0,
-                       "corrector_skipped": 0, "corrector_errors": 0, "gate_activations": 0, "ticks_with_residual": 0}
+                       "corrector_skipped": 0, "corrector_errors": 0, "gate_activations": 0, "ticks_with_residual": 0,
+                       "hook_calls": 0, "hook_replaced": 0}
         self._trace = {k: [] for k in TRACE_KEYS}
         self._now_k, self._now_s = -1, 0.0
         self._wall_start = time.perf_counter()
@@ -274,6 +230,11 @@ class ControlLoop:
                 and self.residual.chunk_id == self.chunk.id and 0 <= step - self.residual.step < len(self.residual.rows):
             executed = apply_residual(base, self.residual.rows[step - self.residual.step])
             self.counts["ticks_with_residual"] += 1
+        corrected = executed is not base
+        if self.hook is not None and k % t["action"] == 0:
+            self._hooked = self._call_hook(executed, base, step)
+        if self._hooked is not None:
+            executed = self._hooked
         command = self.safety.filter(executed, self.robot.time_s())
         if command is not None:
             self.robot.command(command)
@@ -286,7 +247,8 @@ class ControlLoop:
             tr["base"].append(nan6 if base is None else base)
             tr["executed"].append(nan6 if executed is None else executed)
             tr["command"].append(nan6 if command is None else command)
-            tr["corrected"].append(int(executed is not base))  # a fired gate's residual row was added
+            tr["corrected"].append(int(corrected))  # a fired gate's residual row was added
+            tr["hooked"].append(int(self._hooked is not None))
             tr["chunk_id"].append(-1 if self.chunk is None else self.chunk.id)
             tr["step"].append(step)
             tr["sample_t_s"].append(np.nan if sample is None else sample.t_s - self._t0_robot)
@@ -323,14 +285,18 @@ class ControlLoop:
 
     def _predicted_wrench_at(self, t_s: float) -> np.ndarray:
         """The active chunk's wrench prediction at robot time t_s: W_j is expected at
-        t_obs + (j + 1) / action_hz; linear in between, clamped at both ends."""
+        t_obs + (j + 1) / action_hz; linear in between, clamped at both ends. At a step's end it
+        is W_j itself, bit for bit (clock times are float sums of periods: snapped), as training
+        reads it from the recorded chunk."""
         c = self.chunk
         x = ((t_s - self._t0_robot) - c.obs_time_s) * self.config.action_hz - 1.0
+        if abs(x - round(x)) < 1e-6:
+            x = float(round(x))
         x = float(np.clip(x, 0.0, len(c.wrenches) - 1))
         j = int(np.floor(x))
-        if j >= len(c.wrenches) - 1:
-            return c.wrenches[-1]
         f = x - j
+        if j >= len(c.wrenches) - 1 or f == 0.0:
+            return c.wrenches[min(j, len(c.wrenches) - 1)]
         return (1.0 - f) * c.wrenches[j] + f * c.wrenches[j + 1]
 
     def _observe(self) -> None:
@@ -389,6 +355,9 @@ class ControlLoop:
             self.counts["chunks_rejected"] += 1
             self._emit("chunk_arrival", status="rejected", reason=problem, **info)
             return
+        for a in (actions, wrenches):
+            if a is not None:
+                a.setflags(write=False)     # handed to the corrector and the hook as is
         chunk = Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k, self.request_obs_time_s)
         step = self._step_of(chunk)
         if step >= len(actions):
@@ -413,10 +382,10 @@ class ControlLoop:
         if not self.safety.wrench_ok(now):
             self.counts["corrector_skipped"] += 1
             return
-        c, H_p = self.chunk, int(getattr(self.corrector, "preview_steps", 10))
+        c = self.chunk
         has_pred = c.wrenches is not None
-        args = (self.window(), self.window(predicted=True) if has_pred else None, pad_rows(c.actions, step, H_p),
-                pad_rows(c.wrenches, step, H_p) if has_pred else None, self.safety.sample.proprio.copy())
+        args = (self.window(), self.window(predicted=True) if has_pred else None, c.actions, c.wrenches, step,
+                self.safety.sample.proprio.copy())
         t0 = time.perf_counter()
         try:
             out = self.corrector.step(*args)
@@ -447,6 +416,22 @@ class ControlLoop:
                    residual_max_trans_m=float(np.max(np.linalg.norm(rows[:, :3], axis=1))),
                    applied_norm=None if applied is None else float(np.linalg.norm(applied)), call_s=call_s)
 
+    # ---- command hook ---------------------------------------------------------------------------
+    def _call_hook(self, command, base, step) -> np.ndarray | None:
+        c = self.chunk
+        view = StepView(self.k, self._now(), self.obs if self.obs_tick == self.k else None,
+                        -1 if c is None else c.id, step, None if c is None else c.actions,
+                        None if c is None else c.wrenches, None if c is None else c.obs_time_s, base)
+        out = self.hook.on_command(command, self.robot.status(), view)
+        self.counts["hook_calls"] += 1
+        if out is None:
+            return None
+        a = np.asarray(out, dtype=np.float64)
+        if a.shape != (6,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"command hook {type(self.hook).__name__} returned {out!r}, not a finite [6] command")
+        self.counts["hook_replaced"] += 1
+        return a
+
     # ---- end -------------------------------------------------------------------------------------
     def _drain(self) -> None:
         """A request still in flight at the end: wait for it (the policy is reused) and drop it."""
@@ -475,6 +460,8 @@ class ControlLoop:
                           "calls": c["corrector_calls"], "skipped": c["corrector_skipped"],
                           "errors": c["corrector_errors"], "gate_activations": c["gate_activations"],
                           "ticks_with_residual": c["ticks_with_residual"], "tau": self.config.tau},
+            "hook": {"type": type(self.hook).__name__ if self.hook is not None else None,
+                     "calls": c["hook_calls"], "replaced": c["hook_replaced"]},
             "safety": {r: v for r, v in self.safety.counts.items() if v["onsets"] or v["ticks"]},
             "status": status, "latency_aware": self.config.latency_aware,
             "config": self.config.to_dict(), "safety_config": self.safety_config.to_dict(), "meta": meta,

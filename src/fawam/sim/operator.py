@@ -48,10 +48,15 @@ contact while easing off takes hold again immediately.
 Gate label: 1 for every command that carries the operator's offset (holding or easing off),
 0 elsewhere, where the corrected command equals the base command bit for bit.
 
+In the runtime the operator is a command hook (fawam.runtime.hook, which it fits structurally):
+the loop calls it on every 30 Hz action-step boundary with the command it is about to send and the
+robot's status, whose privileged part (fawam.sim.robot_io.SimRobot: the true contact force at each
+tick of the period just run) the operator watches; it returns its corrected command, or None
+where it leaves the command alone (gate 0):
+
     op = InterventionOperator(env, seed=operator_seed(seed))
-    obs, info = env.reset(seed=seed); op.reset(info)
-    corrected, gate = op.correct(base)      # before env.step: the command to send and its label
-    obs, _, term, trunc, info = env.step(corrected); op.observe(info)
+    ControlLoop(SimRobot(env), policy, hook=op).run(seed=seed)
+    # per step: op.observe(the period just run), then op.correct(command) -> (corrected, gate)
 """
 
 from __future__ import annotations
@@ -205,6 +210,16 @@ class InterventionOperator:
         if hovering or gap < -self.cfg.near_gap_m:     # hovering just above it, or past where it is
             return "lost"
         return None
+
+    # ---- the runtime's command hook ----------------------------------------------------------------
+    def on_command(self, command, state: dict, step=None) -> np.ndarray | None:
+        """Watch the action period just run (`state` from SimRobot.status()), then correct the
+        command of the step about to run; None where the operator leaves it alone (gate 0)."""
+        self.observe({"contact_force_n": state["period_contact_force_n"], "wrench_t_s": state["period_t_s"]})
+        if command is None:              # no chunk: the runtime holds, there is nothing to correct
+            return None
+        corrected, gate = self.correct(command)
+        return corrected if gate else None
 
     # ---- the two calls per control step --------------------------------------------------------
     def correct(self, base_action) -> tuple[np.ndarray, int]:

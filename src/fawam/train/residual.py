@@ -5,10 +5,11 @@ Appendix; SPEC 5).
     fawam train --stage residual --variant res_only --out runs/small        # Table 2's "Res" row
     python -m fawam.train.residual --intervention-data data/interventions --out runs/small --epochs 500
 
-Data: every intervention episode of the store (fawam.collect_interventions), every 30 Hz frame a
-sample, rebuilt exactly as the runtime's CorrectorFeed sees it (the recorded chunks give the
-upcoming base actions and predicted wrenches of the current chunk, padded past its end; the
-tracking error of the last H_e executed steps, zero before the episode's first step). Label: the
+Data: every intervention episode of the store (fawam.collect.interventions), every 30 Hz frame a
+sample, built by the runtime corrector's own input builder
+(fawam.policies.residual_corrector.corrector_features) from the recorded chunks (the upcoming
+base actions and predicted wrenches of the current chunk, padded past its end) and the tracking
+error of the last H_e executed steps (zero before the episode's first step). Label: the
 operator's gate at that frame; target: the operator's residuals of the next H_r steps (steps
 past the episode end are masked). Held out: episodes whose seed % 10 == 9 (as the world model's).
 
@@ -51,6 +52,7 @@ from fawam.data.store import EpisodeStore, load_episode, read_meta
 from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
+from fawam.policies.residual_corrector import corrector_features
 from fawam.policies.checkpoint import (CheckpointMismatchError, config_differences, load_modules, read_config,
                                        read_normalizer, save_pretrained, weights_id)
 
@@ -128,7 +130,8 @@ class Samples:
 
 
 def episode_samples(path, config: ResidualConfig) -> Samples:
-    """All samples of one intervention episode (what CorrectorFeed gives online, frame by frame)."""
+    """All samples of one intervention episode: frame k's inputs are what the runtime hands the
+    corrector at that frame's step boundary, built by the same function."""
     ep = load_episode(path, images=False)
     if ep.meta.get("kind") != "intervention":
         raise ValueError(f"{path} is not an intervention episode (kind {ep.meta.get('kind')!r})")
@@ -140,24 +143,23 @@ def episode_samples(path, config: ResidualConfig) -> Samples:
     f, ch = ep.frames, ep.streams["chunks"]
     T = tl.num_frames
     k = np.arange(T)
-    # The chunk running at each frame and the step within it.
-    start = np.asarray(ch["start_frame"], np.int64)
-    ci = np.searchsorted(start, k, side="right") - 1
-    step = k - start[ci]
-    L = ch["actions"].shape[1]
-    rows = np.minimum(step[:, None] + np.arange(c.preview_steps)[None], L - 1)       # [T, H_p]
-    base = ch["actions"][ci[:, None], rows]                                           # [T, H_p, 6]
-    pred = ch["wrenches"][ci[:, None], rows]
-    # Tracking error of executed steps j = k - H_e .. k - 1: measured at the end of step j minus predicted.
-    err_all = tl.wrench_after(k) - np.asarray(f["base_wrench"], np.float64)          # [T, 6]
+    # The chunk running at each frame (the last one to start applying) and the step within it.
+    ci = np.searchsorted(np.asarray(ch["start_frame"], np.int64), k, side="right") - 1
+    step = np.asarray(f["chunk_step"], np.int64)
+    # The predicted wrench at the ends of executed steps j = k - H_e .. k - 1; before the episode's
+    # first step the window holds zeros, and so does the prediction (zero error, as at runtime).
     j = k[:, None] - c.error_steps + np.arange(c.error_steps)[None]                   # [T, H_e]
-    errors = np.where((j >= 0)[..., None], err_all[np.maximum(j, 0)], 0.0)
+    pred_ends = np.where((j >= 0)[..., None], np.asarray(f["base_wrench"], np.float64)[np.maximum(j, 0)], 0.0)
+    feats = [corrector_features(c, tl.wrench_window(t), pred_ends[t], ch["actions"][ci[t]], ch["wrenches"][ci[t]],
+                                int(step[t]), tl.proprio[t]) for t in range(T)]
+    stack = {name: np.stack([x[name] for x in feats]) for name in feats[0]}
     r = k[:, None] + np.arange(c.residual_steps)[None]                                # [T, H_r]
     mask = (r < T).astype(np.float32)
     residual = np.asarray(f["residual"], np.float64)[np.minimum(r, T - 1)] * mask[..., None]
-    windows = np.stack([tl.wrench_window(t) for t in range(T)])
-    return Samples(wrench_window=windows, proprio=tl.proprio, base_actions=base, pred_wrench=pred,
-                   wrench_error=errors, residual=residual, mask=mask, gate=np.asarray(f["gate"], np.float32),
+    return Samples(wrench_window=stack["wrench_window"], proprio=stack["proprio"], base_actions=stack["base_actions"],
+                   pred_wrench=stack.get("pred_wrench", np.zeros((T, c.preview_steps, 6))),
+                   wrench_error=stack.get("wrench_error", np.zeros((T, c.error_steps, 6))),
+                   residual=residual, mask=mask, gate=np.asarray(f["gate"], np.float32),
                    episode=np.zeros(T, np.int64),
                    episodes=[{"path": str(path), "task": ep.task, "seed": int(ep.meta["seed"])}])
 

@@ -1,0 +1,57 @@
+"""A chunk policy from its spec, the one way collection, evaluation and benchmarks name a policy:
+
+    scripted:<mode>     the task's scripted expert run open loop (fawam.policies.scripted); mode in
+                        fawam.sim.experts.EXPERT_MODES, `scripted` alone meaning scripted:noisy
+    <directory>         a FawamPolicy checkpoint (fawam.policies.fawam_policy)
+
+    policy = load_policy("scripted:noisy", env)
+    loop.run(seed=seed)          # the loop resets the policy with the episode seed
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fawam.policies.scripted import SCRIPTED_PREFIX
+
+_CHECKPOINTS: dict = {}   # one FawamPolicy per checkpoint and process: loading it costs seconds
+
+
+def parse_policy_spec(spec: str) -> tuple[str, str]:
+    """'scripted:noisy' -> ('scripted', 'noisy'); anything else is a checkpoint path -> ('checkpoint', path)."""
+    if spec.startswith(SCRIPTED_PREFIX + ":") or spec == SCRIPTED_PREFIX:
+        from fawam.sim.experts import EXPERT_MODES
+
+        mode = spec.split(":", 1)[1] if ":" in spec else "noisy"
+        if mode not in EXPERT_MODES:
+            raise ValueError(f"policy {spec!r}: unknown scripted mode {mode!r}; valid: "
+                             f"{[f'{SCRIPTED_PREFIX}:{m}' for m in EXPERT_MODES]}")
+        return SCRIPTED_PREFIX, mode
+    return "checkpoint", spec
+
+
+def load_policy(spec: str, env):
+    """The chunk policy named by `spec`, for episodes of `env` (a scripted policy reads its plan)."""
+    kind, arg = parse_policy_spec(spec)
+    if kind == SCRIPTED_PREFIX:
+        from fawam.policies.scripted import ScriptedChunkPolicy
+
+        return ScriptedChunkPolicy(env, mode=arg)
+    if not Path(arg).is_dir():
+        raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
+    if arg not in _CHECKPOINTS:
+        from fawam.policies.fawam_policy import FawamPolicy
+
+        _CHECKPOINTS[arg] = FawamPolicy.from_pretrained(arg)
+    return _CHECKPOINTS[arg]
+
+
+def policy_image_size(spec: str) -> tuple[int, int] | None:
+    """(width, height) of the images a checkpoint policy reads; None for a scripted one (it reads none)."""
+    kind, arg = parse_policy_spec(spec)
+    if kind == SCRIPTED_PREFIX:
+        return None
+    from fawam.policies.checkpoint import read_config
+
+    h, w = read_config(arg)["model"]["image_hw"]
+    return int(w), int(h)

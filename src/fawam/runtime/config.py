@@ -1,0 +1,62 @@
+"""The runtime's rates and modes (SPEC 6): what a rollout of `fawam.runtime.ControlLoop` runs at,
+saved with every rollout's event log and summary."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    corrector_hz: float = 10.0          # the paper's 10 Hz; any divisor of the wrench rate up to it
+    obs_hz: float = 30.0                # cameras + proprio
+    action_hz: float = 30.0             # rate of the chunk's actions
+    chunk_len: int = 30                 # T: actions per chunk (1 s at 30 Hz)
+    chunk_period_s: float | None = None  # time between chunk requests; None = chunk_len / action_hz
+    tau: float = 0.8                    # gate threshold: kappa = 1 iff gate > tau
+    latency_aware: bool = False         # simulated robots: inference costs its measured wall time
+    wrench_window: int = 60             # H_f: filtered samples handed to the corrector (0.5 s)
+    record_trace: bool = False          # keep per-tick arrays (tests, plots); the event log is always kept
+
+    @property
+    def period_s(self) -> float:
+        return self.chunk_period_s if self.chunk_period_s is not None else self.chunk_len / self.action_hz
+
+    def ticks(self, wrench_hz: float) -> dict[str, int]:
+        """Ticks per observation / action / corrector call / chunk request; raises if not whole."""
+        self.validate()
+        out = {}
+        for name, hz_or_s, per in (("obs", self.obs_hz, True), ("action", self.action_hz, True),
+                                   ("corrector", self.corrector_hz, True), ("chunk", self.period_s, False)):
+            n = wrench_hz / hz_or_s if per else wrench_hz * hz_or_s
+            if abs(n - round(n)) > 1e-9 or round(n) < 1:
+                what = f"{name} rate {hz_or_s} Hz" if per else f"chunk period {hz_or_s} s"
+                raise ValueError(f"{what} is not a whole number (>= 1) of {wrench_hz} Hz wrench ticks")
+            out[name] = int(round(n))
+        if out["obs"] != out["action"]:
+            raise ValueError(f"obs_hz {self.obs_hz} and action_hz {self.action_hz} must be equal (one action per frame)")
+        return out
+
+    def validate(self) -> None:
+        for name in ("corrector_hz", "obs_hz", "action_hz"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"RuntimeConfig.{name} must be positive, got {v}")
+        if self.chunk_len < 1 or self.wrench_window < 1:
+            raise ValueError("RuntimeConfig.chunk_len and wrench_window must be >= 1")
+        if not (np.isfinite(self.period_s) and self.period_s > 0):
+            raise ValueError(f"RuntimeConfig.chunk_period_s must be positive, got {self.chunk_period_s}")
+        if not np.isfinite(self.tau):
+            raise ValueError(f"RuntimeConfig.tau must be finite, got {self.tau}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RuntimeConfig":
+        known = {f.name for f in fields(cls)}
+        if set(d) - known:
+            raise ValueError(f"unknown RuntimeConfig keys {sorted(set(d) - known)}; valid: {sorted(known)}")
+        return cls(**d)
