@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fawam.collect import collect
+from fawam.collect.demos import collect
 from fawam.data import EpisodeStore, load_episode
 
 TASK = "erase_whiteboard"
@@ -73,7 +73,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_killed_collection_resumes_without_duplicates_or_half_episodes(tmp_path):
-    cmd = [sys.executable, "-m", "fawam.collect", "--task", TASK, "--episodes", "3", "--root", str(tmp_path),
+    cmd = [sys.executable, "-m", "fawam.cli", "collect", "--task", TASK, "--episodes", "3", "--root", str(tmp_path),
            "--workers", "1", "--no-progress", *SMALL]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     task_dir = tmp_path / TASK

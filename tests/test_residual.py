@@ -10,15 +10,20 @@ import numpy as np
 import pytest
 import torch
 
-from fawam.collect_interventions import chunk_episode, collect_interventions, make_policy, run_chunk_episode
+from fawam.collect.interventions import collect_interventions, run_intervention_episode
 from fawam.data.normalize import Normalizer, Stats
-from fawam.data.store import Recorder, write_episode
+from fawam.data.store import write_episode
 from fawam.models import ActionDiT
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.presets import get_preset as model_preset
-from fawam.models.residual import Corrector, CorrectorFeed, ResidualConfig, ResidualCorrector, upcoming
+from fawam.models.residual import ResidualConfig, ResidualCorrector
 from fawam.policies.checkpoint import save_pretrained, weights_id
+from fawam.policies.load import load_policy
+from fawam.policies.residual_corrector import LearnedCorrector, corrector_features, pad_rows
+from fawam.runtime import ControlLoop, RuntimeConfig
 from fawam.sim import make_env
+from fawam.sim.operator import InterventionOperator, operator_seed
+from fawam.sim.robot_io import SimRobot
 from fawam.train.residual import (BalancedBatches, ResidualTrainConfig, episode_samples, load_force_encoder,
                                   train_residual)
 
@@ -147,48 +152,55 @@ def intervention_store(tmp_path_factory):
     return root
 
 
-class _Spy:
-    """A corrector that only records what the runtime feed gives it (and never corrects)."""
+class _Spy(LearnedCorrector):
+    """The runtime corrector with its network replaced by a recorder of the features it is given
+    (it never corrects)."""
 
-    def __init__(self, config):
-        self.config, self.seen = config, []
-
-    def step(self, wrench_window, proprio, base_actions, pred_wrenches=None, wrench_error=None):
-        self.seen.append([np.array(wrench_window, np.float64), np.array(proprio, np.float64), base_actions.copy(),
-                          pred_wrenches.copy(), wrench_error.copy()])
+    def predict(self, features):
+        self.seen.append({k: v.copy() for k, v in features.items()})
         return np.zeros((self.config.residual_steps, 6)), 0.0
 
 
-def test_training_samples_are_what_the_runtime_feed_gives(tmp_path):
+FEATURES = ("wrench_window", "proprio", "base_actions", "pred_wrench", "wrench_error")
+
+
+def test_training_collection_and_runtime_build_bit_identical_features(tmp_path):
+    # One intervention episode collected through the runtime (operator in the loop), with the
+    # corrector called at every 30 Hz step boundary: training rebuilds from the stored episode
+    # exactly the features the runtime built online, every bit of every frame.
     cfg = ResidualConfig()
-    env = make_env("wipe_vase", render=False, time_limit_s=4.0)
-    spy = _Spy(cfg)
-    rec = Recorder(env, seed=5, meta={"task": "wipe_vase"})
-    info = run_chunk_episode(env, make_policy("scripted:noisy", env, 5), 5, corrector=spy, corrector_every=1,
-                             on_step=rec)
-    s = episode_samples(write_episode(tmp_path, chunk_episode(rec, info)), cfg)
-    assert len(s) == len(spy.seen) > 30
-    for i, name in enumerate(("wrench_window", "proprio", "base_actions", "pred_wrench", "wrench_error")):
-        online = np.stack([x[i] for x in spy.seen])
-        tol = 1e-5 if name == "wrench_window" else 0.0                   # obs["wrench"] is float32
-        np.testing.assert_allclose(getattr(s, name), online, atol=tol, rtol=0, err_msg=name)
+    env = make_env("wipe_vase", render=False, time_limit_s=8.0)
+    spy = _Spy(ResidualCorrector(cfg), _unit_normalizer(cfg))
+    spy.seen = []
+    op = InterventionOperator(env, seed=operator_seed(5))
+    episode, rollout = run_intervention_episode(env, load_policy("scripted:noisy", env), 5, op, corrector=spy,
+                                                config=RuntimeConfig(corrector_hz=30.0),
+                                                recorder_kw={"meta": {"task": "wipe_vase"}})
+    s = episode_samples(write_episode(tmp_path, episode), cfg)
+    assert episode["meta"]["intervention_frames"] > 0 and rollout.summary["corrector"]["skipped"] == 0
+    assert len(s) == len(spy.seen) > 100
+    for name in FEATURES:
+        online = np.stack([x[name] for x in spy.seen])
+        assert getattr(s, name).dtype == online.dtype == np.float64, name
+        np.testing.assert_array_equal(getattr(s, name), online, err_msg=name)
+    assert np.abs(s.wrench_error).max() > 0.5                           # a real tracking error, not zeros
 
 
 def test_a_gate_at_or_below_tau_leaves_the_base_commands_untouched():
-    class AlwaysOn(_Spy):
-        def step(self, *a, **k):
+    class AlwaysOn(LearnedCorrector):
+        def predict(self, features):
             return np.full((self.config.residual_steps, 6), 0.01), 0.7
 
     env = make_env("peel_cucumber", render=False, time_limit_s=3.0)
+    c = ResidualConfig()
     cmds = {}
-    for key, corr, tau in (("base", None, 0.8), ("tau", AlwaysOn(ResidualConfig()), 0.7),
-                           ("on", AlwaysOn(ResidualConfig()), 0.5)):
-        rows = []
-        run_chunk_episode(env, make_policy("scripted:noisy", env, 1), 1, corrector=corr, tau=tau,
-                          on_step=lambda o, a, i, **s: rows.append(a) if o is not None else None)
-        cmds[key] = np.array(rows)
+    for key, corr, tau in (("base", None, 0.8), ("tau", AlwaysOn(ResidualCorrector(c), _unit_normalizer(c)), 0.7),
+                           ("on", AlwaysOn(ResidualCorrector(c), _unit_normalizer(c)), 0.5)):
+        with ControlLoop(SimRobot(env), load_policy("scripted:noisy", env), corr,
+                         RuntimeConfig(tau=tau, record_trace=True)) as loop:
+            cmds[key] = loop.run(seed=1).trace["command"]
     np.testing.assert_array_equal(cmds["tau"], cmds["base"])              # g = 0.7 <= tau = 0.7: bit for bit
-    assert not np.array_equal(cmds["on"][:5], cmds["base"][:5])
+    assert not np.array_equal(cmds["on"][:20], cmds["base"][:20])
 
 
 def test_a_tiny_training_run_reduces_the_loss_and_round_trips_exactly(intervention_store, tmp_path):
@@ -201,14 +213,14 @@ def test_a_tiny_training_run_reduces_the_loss_and_round_trips_exactly(interventi
     assert cfg["stage"] == "residual" and cfg["train"]["per_class"] == 32 and cfg["force_encoder"]["source"] == "fresh"
     assert out["train_intervention_samples"] > 0
     # The checkpoint rebuilds the same corrector: same weights, same statistics, same outputs bit for bit.
-    corr = Corrector.from_pretrained(tmp_path / "run" / "final")
+    corr = LearnedCorrector.from_pretrained(tmp_path / "run" / "final")
     assert (tmp_path / "run" / "final" / "normalizer.json").is_file()
     s = episode_samples(next((intervention_store / "wipe_vase").glob("episode_*")), mc)
     k = int(np.argmax(s.gate > 0))
-    args = (s.wrench_window[k], s.proprio[k], s.base_actions[k], s.pred_wrench[k], s.wrench_error[k])
-    r1, g1 = corr.step(*args)
-    again = Corrector.from_pretrained(tmp_path / "run" / "final")
-    r2, g2 = again.step(*args)
+    x = {name: getattr(s, name)[k] for name in FEATURES}
+    r1, g1 = corr.predict(x)
+    again = LearnedCorrector.from_pretrained(tmp_path / "run" / "final")
+    r2, g2 = again.predict(x)
     assert r1.shape == (10, 6) and 0.0 <= g1 <= 1.0
     np.testing.assert_array_equal(r1, r2)
     assert g1 == g2
@@ -228,29 +240,31 @@ def test_training_resumes_where_it_stopped(intervention_store, tmp_path):
                              ResidualTrainConfig(epochs=4, ckpt_every_epochs=2, per_class=16, max_steps_per_epoch=3),
                              force_encoder="fresh", progress=False)
     assert resumed["steps"] == straight["steps"] == 12
-    a = Corrector.from_pretrained(tmp_path / "a" / "final").model.state_dict()
-    b = Corrector.from_pretrained(tmp_path / "b" / "final").model.state_dict()
+    a = LearnedCorrector.from_pretrained(tmp_path / "a" / "final").model.state_dict()
+    b = LearnedCorrector.from_pretrained(tmp_path / "b" / "final").model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)                       # the uninterrupted run, exactly
     assert len(list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))) == 4
 
 
 # ---- inputs at runtime ------------------------------------------------------------------------------
 
-def test_corrector_step_rejects_bad_inputs_with_clear_errors():
+def test_corrector_rejects_bad_inputs_with_clear_errors():
     c = ResidualConfig(force=SMALL_FORCE)
-    corr = Corrector(ResidualCorrector(c), _unit_normalizer(c))
+    corr = LearnedCorrector(ResidualCorrector(c), _unit_normalizer(c))
     ok = dict(wrench_window=np.zeros((60, 6)), proprio=np.zeros(12), base_actions=np.zeros((10, 6)),
-              pred_wrenches=np.zeros((10, 6)), wrench_error=np.zeros((10, 6)))
-    r, g = corr.step(**ok)
+              pred_wrench=np.zeros((10, 6)), wrench_error=np.zeros((10, 6)))
+    r, g = corr.predict(ok)
     assert r.shape == (10, 6) and np.all(r == 0) and g == pytest.approx(0.5)   # starts from "change nothing"
     for key, bad, msg in (("wrench_window", np.full((60, 6), np.nan), "wrench_window contains NaN"),
                           ("proprio", np.zeros(11), r"proprio has shape \(11,\)"),
                           ("base_actions", np.zeros((9, 6)), "base_actions has shape"),
                           ("wrench_error", np.array([[np.inf] * 6] * 10), "wrench_error contains NaN or inf")):
         with pytest.raises(ValueError, match=msg):
-            corr.step(**{**ok, key: bad})
-    with pytest.raises(ValueError, match="needs pred_wrenches"):
-        corr.step(**{**ok, "pred_wrenches": None})
+            corr.predict({**ok, key: bad})
+    with pytest.raises(ValueError, match="needs pred_wrench"):
+        corr.predict({**ok, "pred_wrench": None})
+    with pytest.raises(ValueError, match="base_actions contains NaN"):      # a non-finite chunk, through step
+        corr.step(np.zeros((60, 6)), np.zeros((60, 6)), np.full((30, 6), np.nan), np.zeros((30, 6)), 0, np.zeros(12))
     with pytest.raises(ValueError, match="expected \\[B, 60, 6\\]"):
         ResidualCorrector(c)(torch.zeros(1, 12), torch.zeros(1, 10, 6), wrench_window=torch.zeros(1, 30, 6),
                              pred_wrench=torch.zeros(1, 10, 6), wrench_error=torch.zeros(1, 10, 6))
@@ -262,31 +276,28 @@ def test_the_numpy_runtime_path_computes_what_the_torch_module_does(variant):
     torch.manual_seed(1)
     model = ResidualCorrector(c)
     torch.nn.init.normal_(model.residual_head.weight, std=0.05)       # a non-trivial residual head
-    fast, ref = Corrector(model, _unit_normalizer(c)), Corrector(model, _unit_normalizer(c), backend="torch")
+    fast = LearnedCorrector(model, _unit_normalizer(c))
+    ref = LearnedCorrector(model, _unit_normalizer(c), backend="torch")
     rng = np.random.default_rng(0)
     kw = dict(wrench_window=rng.normal(0, 3, (60, 6)), proprio=rng.normal(size=12), base_actions=rng.normal(size=(10, 6)))
     if c.uses_prediction:
-        kw.update(pred_wrenches=rng.normal(size=(10, 6)), wrench_error=rng.normal(size=(10, 6)))
-    (r1, g1), (r2, g2) = fast.step(**kw), ref.step(**kw)
+        kw.update(pred_wrench=rng.normal(size=(10, 6)), wrench_error=rng.normal(size=(10, 6)))
+    (r1, g1), (r2, g2) = fast.predict(kw), ref.predict(kw)
     assert np.abs(r2).max() > 0.1
     np.testing.assert_allclose(r1, r2, atol=1e-5)
     assert g1 == pytest.approx(g2, abs=1e-6)
 
 
-def test_corrector_feed_pads_past_the_chunk_end_and_tracks_the_error():
+def test_features_pad_past_the_chunk_end_and_track_the_error_at_step_ends():
     c = ResidualConfig(error_steps=3, preview_steps=4)
-    feed = CorrectorFeed(c)
-    with pytest.raises(RuntimeError, match="no chunk"):
-        feed.inputs()
     acts, wr = np.arange(30.0)[:, None] * np.ones(6), np.ones((30, 6))
-    feed.new_chunk(acts, wr, index=28)                                  # a late chunk spliced at step 28
-    x = feed.inputs()
+    window = np.tile(np.arange(60.0)[:, None], (1, 6))                 # sample i reads i
+    x = corrector_features(c, window, np.full((3, 6), 2.0), acts, wr, 28, np.zeros(12))   # spliced at step 28
     np.testing.assert_array_equal(x["base_actions"][:, 0], [28, 29, 29, 29])
-    assert not x["wrench_error"].any()                                  # nothing executed yet: zeros
-    feed.step_done(np.full(6, 3.0))
-    np.testing.assert_array_equal(feed.inputs()["wrench_error"][-1], np.full(6, 2.0))
-    np.testing.assert_array_equal(upcoming(acts, 0, 2), acts[:2])
-    with pytest.raises(ValueError, match="finite"):
-        feed.new_chunk(np.full((30, 6), np.nan), wr)
-    with pytest.raises(ValueError, match="predicted wrenches"):
-        feed.new_chunk(acts, None)
+    np.testing.assert_array_equal(x["pred_wrench"], np.ones((4, 6)))
+    np.testing.assert_array_equal(x["wrench_error"][:, 0], [51 - 2, 55 - 2, 59 - 2])   # the last sample of each step
+    same = corrector_features(c, window, window[[51, 55, 59]], acts, wr, 0, np.zeros(12))
+    assert not same["wrench_error"].any()                              # prediction = measurement: zero error
+    np.testing.assert_array_equal(pad_rows(acts, 0, 2), acts[:2])
+    ro = corrector_features(ResidualConfig(variant="res_only"), window, None, acts, None, 3, np.zeros(12))
+    assert set(ro) == {"wrench_window", "proprio", "base_actions"}

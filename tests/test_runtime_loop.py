@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fawam.runtime import (ChunkPolicy, ConstantPolicy, ControlLoop, Corrector, NullCorrector, ReplayPolicy, Robot,
-                           RuntimeConfig, SafetyConfig, read_events)
+from fawam.policies.residual_corrector import pad_rows
+from fawam.runtime import (ChunkPolicy, CommandHook, ConstantPolicy, ControlLoop, Corrector, NullCorrector,
+                           ReplayPolicy, Robot, RuntimeConfig, SafetyConfig, read_events)
 from fawam.sim import make_env, make_expert
 from fawam.sim.robot_io import SimRobot
 from fawam.sim.rollout import expert_seed, run_expert_episode
@@ -63,15 +64,15 @@ class SleepPolicy:
 class FixedCorrector:
     """Returns the same residual and gate on every call; records its inputs."""
 
-    def __init__(self, residual, gate, preview_steps=10):
-        self.residual, self.gate, self.preview_steps = np.asarray(residual, dtype=float), gate, preview_steps
+    def __init__(self, residual, gate):
+        self.residual, self.gate = np.asarray(residual, dtype=float), gate
         self.calls = []
 
     def reset(self):
         self.calls = []
 
-    def step(self, window, pred_window, base_up, pred_up, proprio):
-        self.calls.append((window, pred_window, base_up, pred_up, proprio))
+    def step(self, window, pred_window, actions, wrenches, step, proprio):
+        self.calls.append((window, pred_window, actions, wrenches, step, proprio))
         return self.residual.copy(), self.gate
 
 
@@ -282,6 +283,48 @@ def test_gate_above_tau_adds_exactly_the_residual_row_of_each_step(env, expert_p
     assert covered == 320 and uncovered == 160   # 2 of every 3 steps, 4 ticks each, over 4 s
 
 
+# ---- the command hook ------------------------------------------------------------------------------
+
+class LiftHook:
+    """Lifts the command of every 10th action step by 1 mm; records what it was given."""
+
+    def __init__(self):
+        self.calls, self.resets = [], 0
+
+    def reset(self):
+        self.resets += 1
+
+    def on_command(self, command, state, step):
+        self.calls.append((None if command is None else command.copy(), dict(state), step))
+        if len(self.calls) % 10:
+            return None
+        return command + np.array([0, 0, 0.001, 0, 0, 0])
+
+
+def test_a_hook_replaces_the_command_of_its_step_before_the_safety_layer_and_none_leaves_it(env, expert_plan):
+    actions, wrench_end, _, _ = expert_plan
+    plain = run(env, ReplayPolicy(actions, wrench_end), NullCorrector(), duration_s=2.0)
+    hook = LiftHook()
+    rows = np.zeros((10, 6))
+    rows[:, 1] = 0.002
+    with ControlLoop(SimRobot(env), ReplayPolicy(actions, wrench_end), FixedCorrector(rows, 0.0),
+                     RuntimeConfig(record_trace=True), hook=hook) as loop:
+        hooked = loop.run(seed=0, duration_s=2.0)
+    a, b = plain.trace, hooked.trace
+    assert hook.resets == 1 and isinstance(hook, CommandHook)
+    assert len(hook.calls) == 60 and hooked.summary["hook"] == {"type": "LiftHook", "calls": 60, "replaced": 6}
+    for i, (command, state, step) in enumerate(hook.calls):   # one call per action step, at its first tick
+        assert step.tick == 4 * i and step.chunk_step == i % 30 and np.array_equal(step.base, actions[i])
+        assert np.array_equal(command, step.base) and state["t_s"] == pytest.approx(i / 30)
+        assert step.obs is not None and step.obs["proprio"].shape == (12,)
+    lifted = b["hooked"] == 1
+    assert lifted.sum() == 24 and np.all(np.flatnonzero(lifted) // 4 % 10 == 9)   # the 10th steps, 4 ticks each
+    np.testing.assert_allclose(b["executed"][lifted] - b["base"][lifted], [[0, 0, 0.001, 0, 0, 0]] * 24, atol=1e-12)
+    first = np.flatnonzero(lifted)[0]     # identical until the first replacement, then it tells
+    assert np.array_equal(bits(a["command"][:first]), bits(b["command"][:first]))
+    assert np.array_equal(bits(b["executed"][~lifted]), bits(b["base"][~lifted]))
+
+
 # ---- what the corrector and the policy see ---------------------------------------------------------
 
 def test_the_corrector_sees_the_measured_window_the_aligned_prediction_and_the_upcoming_chunk(env):
@@ -289,18 +332,22 @@ def test_the_corrector_sees_the_measured_window_the_aligned_prediction_and_the_u
     plan = np.tile(env.home_pose, (n, 1))
     plan[:, 1] += 1e-4 * np.arange(n)
     pred = np.tile(np.arange(n, dtype=float)[:, None], (1, 6))  # W_n = n: predicted at t = (n + 1) / 30
-    corr = FixedCorrector(np.zeros((3, 6)), 0.0, preview_steps=8)
+    corr = FixedCorrector(np.zeros((3, 6)), 0.0)
     r = run(env, ReplayPolicy(plan, pred), corr, duration_s=3.0)
     tr, calls = r.trace, corr.calls
     assert len(calls) == 30
-    for c, (window, pred_window, base_up, pred_up, proprio) in enumerate(calls):
+    for c, (window, pred_window, actions, wrenches, step, proprio) in enumerate(calls):
         k = 12 * c                               # tick of the call; samples up to t = k / 120 are in
         measured = tr["wrench_filtered"][max(0, k - 60):k]
         assert np.array_equal(window[60 - len(measured):], measured)
         assert window.shape == (60, 6) and not np.any(window[:60 - len(measured)])
-        step = (k % 120) // 4                    # step in the current chunk; past its end: its last row
-        idx = 30 * (k // 120) + np.minimum(np.arange(step, step + 8), 29)
-        assert np.array_equal(base_up, plan[idx]) and np.array_equal(pred_up, pred[idx])
+        assert step == (k % 120) // 4            # the step in the current chunk, which is handed over whole
+        chunk = 30 * (k // 120) + np.arange(30)
+        assert np.array_equal(actions, plan[chunk]) and np.array_equal(wrenches, pred[chunk])
+        assert not actions.flags.writeable and not wrenches.flags.writeable
+        idx = 30 * (k // 120) + np.minimum(np.arange(step, step + 8), 29)   # past its end: its last row
+        assert np.array_equal(pad_rows(actions, step, 8), plan[idx]) and np.array_equal(pad_rows(wrenches, step, 8),
+                                                                                         pred[idx])
         if k >= 1:
             assert np.array_equal(proprio, tr["proprio"][k - 1])
         # predicted wrench at each window sample's time t: 30 t - 1 once the chunk's first

@@ -18,8 +18,9 @@ Inputs (`corrector_features`, physical units; fawam.models.residual fixes their 
     wrench_error   [H_e, 6]  measured - predicted at the ends of the last H_e executed 30 Hz steps
 
 The runtime calls the corrector on step boundaries, so the newest sample of its window, and every
-4th one back, ends a step; a step's predicted wrench is W_j at its end (the loop snaps to it), so
-the tracking error equals what training computes from the recorded frames, bit for bit. The
+4th one back, ends a step; a step's predicted wrench is W_j at its end (in simulation the loop
+counts whole ticks), so the tracking error equals what training computes from the recorded
+frames, bit for bit. The
 corrector satisfies the runtime's protocol structurally (no runtime import).
 """
 

@@ -284,19 +284,20 @@ class ControlLoop:
         return np.concatenate([ring[i:], ring[:i]])
 
     def _predicted_wrench_at(self, t_s: float) -> np.ndarray:
-        """The active chunk's wrench prediction at robot time t_s: W_j is expected at
-        t_obs + (j + 1) / action_hz; linear in between, clamped at both ends. At a step's end it
-        is W_j itself, bit for bit (clock times are float sums of periods: snapped), as training
-        reads it from the recorded chunk."""
+        """The active chunk's wrench prediction at the newest sample (robot time t_s): W_j is
+        expected at t_obs + (j + 1) / action_hz; linear in between, clamped at both ends. In
+        simulation the time is counted in whole ticks (the sample ends tick k), so at a step's
+        end it is W_j itself, bit for bit, as training reads it from the recorded chunk."""
         c = self.chunk
-        x = ((t_s - self._t0_robot) - c.obs_time_s) * self.config.action_hz - 1.0
-        if abs(x - round(x)) < 1e-6:
-            x = float(round(x))
+        if self.robot.realtime:
+            x = ((t_s - self._t0_robot) - c.obs_time_s) * self.config.action_hz - 1.0
+        else:
+            x = (self.k + 1 - c.obs_tick) / self.tick_of["action"] - 1.0
         x = float(np.clip(x, 0.0, len(c.wrenches) - 1))
         j = int(np.floor(x))
         f = x - j
         if j >= len(c.wrenches) - 1 or f == 0.0:
-            return c.wrenches[min(j, len(c.wrenches) - 1)]
+            return c.wrenches[j]
         return (1.0 - f) * c.wrenches[j] + f * c.wrenches[j + 1]
 
     def _observe(self) -> None:
