@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from fawam.collect import collect_preset
+from fawam.collect.demos import collect_preset
 from fawam.sim import TASK_NAMES
 
 

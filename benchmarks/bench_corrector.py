@@ -3,8 +3,9 @@ at the full 120 Hz wrench rate, 12x the paper's 10 Hz).
 
 One step = what the runtime does per corrector call: filter the wrench samples that arrived since
 the last call (fawam.signal.WrenchFilter, kept state; 1 sample at 120 Hz, 12 at 10 Hz), push them
-into the 60-sample window, take the chunk preview and tracking error from the CorrectorFeed, then
-Corrector.step: normalise, force encoder -> c_t, dual-head MLP, unnormalise. The paper's sizes
+into the 60-sample windows (measured and predicted), then LearnedCorrector.step: the inputs
+(corrector_features: chunk preview, tracking error at the step ends), normalise, force encoder
+-> c_t, dual-head MLP, unnormalise. The paper's sizes
 (Enc_f 360 -> 256 -> 256 -> 256, MLP 448 -> 256 -> 256 -> heads, H_e = H_p = H_r = 10), one torch
 thread; the weights are a fresh corrector's (speed does not depend on them) unless --ckpt is given.
 It reports wall-clock percentiles (the target) and the step's own thread CPU time: on a shared,
@@ -27,28 +28,29 @@ import numpy as np
 import torch
 
 from fawam.data.normalize import Normalizer, Stats
-from fawam.models.residual import Corrector, CorrectorFeed, ResidualConfig, ResidualCorrector, norm_names
+from fawam.models.residual import ResidualConfig, ResidualCorrector, norm_names
+from fawam.policies.residual_corrector import LearnedCorrector
 from fawam.signal import WrenchFilter
 
 TARGET_P99_MS = 1.0
 
 
-def fresh_corrector(variant: str) -> Corrector:
+def fresh_corrector(variant: str) -> LearnedCorrector:
     torch.manual_seed(0)
     c = ResidualConfig(variant=variant)
     unit = {n: Stats(np.zeros(d), np.ones(d), -np.ones(d), np.ones(d), 1)
             for n, d in (("wrench", 6), ("wrench_error", 6), ("base_delta", 6), ("proprio", 12), ("residual", 6))}
-    return Corrector(ResidualCorrector(c), Normalizer({n: unit[n] for n in norm_names(c)}))
+    return LearnedCorrector(ResidualCorrector(c), Normalizer({n: unit[n] for n in norm_names(c)}))
 
 
-def bench(corrector: Corrector, samples_per_call: int, steps: int, warmup: int = 200, seed: int = 0) -> dict:
+def bench(corrector: LearnedCorrector, samples_per_call: int, steps: int, warmup: int = 200, seed: int = 0) -> dict:
     c = corrector.config
     rng = np.random.default_rng(seed)
     filt = WrenchFilter()
     window = np.zeros((c.force.window, 6))
-    feed = CorrectorFeed(c)
     chunk = rng.normal(0, 0.01, (30, 6)) + np.array([0.0, 0.0, 0.1, 0, 0, 0])
-    feed.new_chunk(chunk, rng.normal(0, 1, (30, 6)) if c.uses_prediction else None)
+    wrenches = rng.normal(0, 1, (30, 6))
+    pred_window = np.zeros((c.force.window, 6))
     proprio = np.concatenate([chunk[0], np.zeros(6)])
     raw = rng.normal([0, 0, 8, 0, 0, 0], 0.3, (steps + warmup, samples_per_call, 6))  # tared sensor samples
     times, cpu = np.empty(steps), np.empty(steps)
@@ -56,14 +58,12 @@ def bench(corrector: Corrector, samples_per_call: int, steps: int, warmup: int =
         t0, c0 = time.perf_counter(), time.thread_time()
         new = filt(raw[i])                                              # [n, 6] filtered, state kept
         window = np.concatenate([window[len(new):], new])               # the last 60 samples
-        residual, gate = corrector.step(window, proprio, **feed.inputs())
+        step = (i * samples_per_call // 4) % len(chunk)                 # the chunk step: 4 samples a step
+        pred_window = np.concatenate([pred_window[len(new):], np.tile(wrenches[step], (len(new), 1))])
+        residual, gate = corrector.step(window, pred_window, chunk, wrenches, step, proprio)
         dt, dc = time.perf_counter() - t0, time.thread_time() - c0
         if i >= warmup:
             times[i - warmup], cpu[i - warmup] = dt, dc
-        if i % max(1, 120 // (samples_per_call * 30)) == 0:             # a 30 Hz step ended: the feed moves on
-            feed.step_done(window[-1])
-            if feed.index >= 30:
-                feed.new_chunk(chunk, feed.wrenches)
     ms, cpu_ms = times * 1e3, cpu * 1e3
     return {"samples_per_call": samples_per_call, "calls_hz": 120 // samples_per_call, "steps": steps,
             "median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
@@ -81,7 +81,7 @@ def main() -> None:
     p.add_argument("--json", help="write the results here")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    corrector = Corrector.from_pretrained(args.ckpt) if args.ckpt else fresh_corrector(args.variant)
+    corrector = LearnedCorrector.from_pretrained(args.ckpt) if args.ckpt else fresh_corrector(args.variant)
     results = []
     for n in (1, 12):                                                   # 120 Hz and the paper's 10 Hz
         r = bench(corrector, n, args.steps)

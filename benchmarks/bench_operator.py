@@ -1,7 +1,8 @@
 """What the simulated intervention operator achieves: the scripted chunk policy alone vs the same
 policy with the operator in the loop, seed for seed (issue 4: the operator must turn the base
 policy's failures into successes more often than not). Also the share of frames it corrects and
-its reaction delays.
+its reaction delays. Both run through the runtime loop, as intervention collection does
+(fawam.collect.interventions): the operator is its command hook.
 
     python benchmarks/bench_operator.py --episodes 10                       # seeds 500000..500009
     python benchmarks/bench_operator.py --episodes 10 --first-seed 600000 --perturbation
@@ -16,9 +17,17 @@ import time
 
 import numpy as np
 
-from fawam.collect_interventions import INTERVENTION_FIRST_SEED, make_policy, run_chunk_episode
+from fawam.collect.interventions import INTERVENTION_FIRST_SEED
+from fawam.policies.load import load_policy
+from fawam.runtime import ControlLoop
 from fawam.sim import TASK_NAMES, make_env
 from fawam.sim.operator import InterventionOperator, operator_seed
+from fawam.sim.robot_io import SimRobot
+
+
+def rollout(env, policy: str, seed: int, operator=None) -> dict:
+    with ControlLoop(SimRobot(env), load_policy(policy, env), hook=operator) as loop:
+        return loop.run(seed=seed).summary
 
 
 def main() -> None:
@@ -38,14 +47,14 @@ def main() -> None:
         t0 = time.perf_counter()
         recs = []
         for seed in seeds:
-            base = run_chunk_episode(env, make_policy(args.policy, env, seed), seed)
+            base = rollout(env, args.policy, seed)["status"]
             op = InterventionOperator(env, seed=operator_seed(seed))
-            gates = []
-            w = run_chunk_episode(env, make_policy(args.policy, env, seed), seed, operator=op,
-                                  on_step=lambda o, a, i, **s: gates.append(s["gate"]) if o is not None else None)
+            s = rollout(env, args.policy, seed, op)
+            w = s["status"]
             recs.append({"seed": seed, "base": base["success"], "base_failure": base["failure_reason"],
                          "operator": w["success"], "operator_failure": w["failure_reason"],
-                         "interventions": len(op.interventions), "corrected_fraction": float(np.mean(gates)),
+                         "interventions": len(op.interventions),
+                         "corrected_fraction": s["hook"]["replaced"] / max(1, s["hook"]["calls"]),
                          "delays_s": [iv["delay_s"] for iv in op.interventions],
                          "kinds": [iv["kind"] for iv in op.interventions]})
         fails = [r for r in recs if not r["base"]]

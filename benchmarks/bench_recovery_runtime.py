@@ -14,11 +14,10 @@ import json
 import subprocess
 import sys
 
-from fawam.collect_interventions import make_policy
+from fawam.policies.load import load_policy
 from fawam.policies.residual_corrector import LearnedCorrector
 from fawam.presets import EVAL_FIRST_SEED
-from fawam.runtime.corrector import NullCorrector
-from fawam.runtime.loop import ControlLoop, RuntimeConfig
+from fawam.runtime import ControlLoop, NullCorrector, RuntimeConfig
 from fawam.sim import TASK_NAMES, make_env
 from fawam.sim.robot_io import SimRobot
 
@@ -43,7 +42,7 @@ def main() -> None:
         for seed in seeds:
             row = {"seed": seed}
             for name, corr in (("without", NullCorrector()), ("with", learned)):
-                policy = make_policy(args.policy, env, seed)
+                policy = load_policy(args.policy, env)      # the loop resets it with the episode seed
                 with ControlLoop(SimRobot(env), policy, corr, RuntimeConfig(tau=args.tau)) as loop:
                     s = loop.run(seed=seed).summary
                 row[name] = bool(s["status"]["success"])
