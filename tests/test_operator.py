@@ -192,3 +192,12 @@ def test_intervention_collection_records_the_streams_and_resumes(tmp_path):
 def _workspace(task):
     env = make_env(task, render=False)
     return env.workspace_lo, env.workspace_hi
+
+
+def test_a_policy_spec_names_a_scripted_mode_or_an_existing_checkpoint(tmp_path):
+    env = make_env("peel_cucumber", render=False)
+    assert load_policy("scripted:noisy", env).spec == load_policy("scripted", env).spec == "scripted:noisy"
+    with pytest.raises(ValueError, match="unknown scripted mode"):
+        load_policy("scripted:bogus", env)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_policy(str(tmp_path / "missing"), env)

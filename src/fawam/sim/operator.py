@@ -5,7 +5,7 @@ operator sees abnormal contact they take the leader arm and correct the rest of 
 the recorded residual target is `corrected command - base command`. Here the operator watches
 privileged contact state instead of feeling it:
 
-  the true normal force on the tool (the 120 Hz tick records of `info["contact_force_n"]`),
+  the true normal force on the tool at each 120 Hz tick (SimRobot.status()["period_contact_force_n"]),
   the task's force band `env.force_band_n` and force target `env.nominal_force_n`,
   `env.contact_gap()`: the tool's signed distance from the true surface and its outward normal,
   `env.contact_place_error()` (optional; Pivot Box only): how far the tool sits from the place
