@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import random
 import shutil
 import sys
