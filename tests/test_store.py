@@ -64,7 +64,7 @@ def test_round_trip_keeps_every_stream_dtype_and_meta(tmp_path):
     for k, v in ep["meta"].items():
         assert back.meta[k] == v
     assert back.meta["streams"]["wrench"]["rate_hz"] == 120.0 and back.meta["streams"]["frames"]["length"] == 12
-    assert back.meta["schema_version"] == 1 and "fawam_version" in back.meta["provenance"]
+    assert back.meta["schema_version"] == 2 and "fawam_version" in back.meta["provenance"]
     assert (path / "frames" / "image.wrist.mp4").is_file()  # images go to video, numbers to npy
     assert set(back.images()) == {"wrist", "front", "top"}
     no_img = load_episode(path, images=False)

@@ -15,22 +15,22 @@ other rates may be added.
 Layout:
 
     root/<task>/episode_000042/meta.json          task, seed, variation, outcome, provenance,
-                              /wrench/t_s.npy      and sha256 + shape + dtype of every file
-                              /frames/action.npy
-                              /frames/image.wrist.mp4   lossless H.264 (libx264rgb, crf 0)
+                              /wrench/t_s.npy      sha256 + shape + dtype of every file, and
+                              /frames/action.npy   `meta_sha256`, the digest of all of that
+                              /frames/image.wrist.mp4   lossless H.264 (fawam.data.video)
 
 An episode is written into a hidden temporary sibling (`.tmp-episode_000042-<host>-<pid>-<id>`),
 meta.json last, then renamed onto its real name: a killed writer leaves at most a hidden temp
-directory, which listing ignores and `clean_temp` removes. Reading checks the size and sha256
-of every file and the shape and dtype of every array; a damaged episode raises
-`EpisodeCorruptError` naming the episode and the file, and iteration over the store warns
-(`CorruptEpisodeWarning`) and skips it.
+directory, which listing ignores and `clean_temp` removes.
 
-Images are stored as lossless RGB H.264 (libx264rgb, crf 0, preset ultrafast): measured on a
-recorded Erase Whiteboard episode (128x96, 3 cameras, 237 frames) it took 0.40 MB and ~50 ms to
-encode, against 2.2 MB and ~300 ms for np.savez_compressed and 26 MB raw; lossy yuv420p crf 18
-was 0.09 MB but moved thin ink edges by up to 170 grey levels (chroma subsampling), which is
-not a trade worth making at 0.4 MB. Lossless also makes the round trip exact.
+Every reader goes through `read_meta`, which checks meta.json's digest (so an edited outcome,
+variation or file list is refused like a flipped byte) and confines every file entry to the
+episode directory; `verify_episode` adds the size and sha256 of every file, `load_episode` the
+shape and dtype of every array. A damaged episode raises `EpisodeCorruptError` naming the
+episode and the file; iteration and `scan` (training's episode selection) warn
+(`CorruptEpisodeWarning`) and skip it, `verify` lists them (collection's check). Episodes written
+before the digest (schema_version 1) are still read, their meta.json unchecked, with an
+`UnsealedEpisodeWarning` per task directory.
 """
 
 from __future__ import annotations
@@ -46,25 +46,28 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
-from typing import Iterator
+from pathlib import Path, PurePosixPath
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from fawam.data.episode_dict import validate_episode
+from fawam.data.video import VIDEO_FORMAT, is_video_stream, read_video, write_video
 from fawam.files import TMP_PREFIX, atomic_dir, to_jsonable
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2                     # 2: meta.json carries META_DIGEST_KEY
+DIGEST_SINCE_SCHEMA = 2
 META_FILE = "meta.json"
+META_DIGEST_KEY = "meta_sha256"
+FILE_KEYS = ("group", "name", "format", "shape", "dtype", "bytes", "sha256")   # of every meta["files"] entry
 EPISODE_RE = re.compile(r"^episode_(\d{6,})$")
 TMP_RE = re.compile(r"^\.tmp-episode_(\d+)-(?P<host>[^-]*)-(?P<pid>\d+)-[0-9a-f]+$")
-NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.]*$")
-VIDEO_CODEC = "libx264rgb"
-VIDEO_FORMAT = "mp4/libx264rgb-crf0"   # lossless RGB; any H.264 decoder with 4:4:4 support reads it
 STALE_TMP_S = 24 * 3600.0              # a temp dir from another host is removed after this long
 
 
 class EpisodeCorruptError(ValueError):
-    """An episode directory whose files do not match its meta.json (truncated, corrupted, missing)."""
+    """An episode directory whose files do not match its meta.json (truncated, corrupted, missing),
+    or whose meta.json is unreadable, edited after writing or points outside the episode."""
 
 
 class EpisodeExistsError(FileExistsError):
@@ -72,10 +75,14 @@ class EpisodeExistsError(FileExistsError):
 
 
 class CorruptEpisodeWarning(UserWarning):
-    """Issued when iteration over a store skips a damaged episode."""
+    """Issued when iteration over a store, or training's episode selection, skips a damaged episode."""
 
 
-# ---- episode dict and dataclass ----------------------------------------------------------------
+class UnsealedEpisodeWarning(UserWarning):
+    """Issued when reading episodes written before meta.json carried a digest (schema_version 1)."""
+
+
+# ---- the loaded episode -------------------------------------------------------------------------
 
 @dataclass
 class Episode:
@@ -117,46 +124,9 @@ def episode_dir_name(index: int) -> str:
     return f"episode_{int(index):06d}"
 
 
-def is_video_stream(arr: np.ndarray) -> bool:
-    """uint8 [T, H, W, 3] arrays are stored as video, everything else as .npy."""
-    return arr.dtype == np.uint8 and arr.ndim == 4 and arr.shape[-1] == 3
-
-
-def validate_episode(episode: dict) -> None:
-    """Raise ValueError for an episode dict the store cannot write faithfully."""
-    meta, streams, rates = episode.get("meta"), episode.get("streams"), episode.get("rates_hz")
-    if not isinstance(meta, dict) or not isinstance(streams, dict) or not isinstance(rates, dict):
-        raise ValueError("an episode dict needs 'meta' (dict), 'streams' ({group: {name: array}}) and "
-                         "'rates_hz' ({group: Hz})")
-    for key in ("task", "episode_index"):
-        if key not in meta:
-            raise ValueError(f"episode meta needs {key!r}")
-    if not NAME_RE.match(str(meta["task"])):
-        raise ValueError(f"task name {meta['task']!r} must match {NAME_RE.pattern}")
-    if int(meta["episode_index"]) < 0:
-        raise ValueError(f"episode_index must be >= 0, got {meta['episode_index']}")
-    if set(rates) != set(streams):
-        raise ValueError(f"rates_hz groups {sorted(rates)} differ from stream groups {sorted(streams)}")
-    for group, arrays in streams.items():
-        if not NAME_RE.match(group):
-            raise ValueError(f"group name {group!r} must match {NAME_RE.pattern}")
-        if not (np.isfinite(rates[group]) and rates[group] > 0):
-            raise ValueError(f"group {group!r}: rate {rates[group]} must be a positive number")
-        if "t_s" not in arrays:
-            raise ValueError(f"group {group!r} has no 't_s' stream; every rate keeps its own timestamps")
-        t = np.asarray(arrays["t_s"])
-        if t.ndim != 1:
-            raise ValueError(f"group {group!r}: t_s must be 1-D, got shape {t.shape}")
-        if t.size > 1 and not np.all(np.diff(t) > 0):
-            raise ValueError(f"group {group!r}: t_s must be strictly increasing")
-        for name, arr in arrays.items():
-            if not NAME_RE.match(name):
-                raise ValueError(f"stream name {group}/{name!r} must match {NAME_RE.pattern}")
-            arr = np.asarray(arr)
-            if arr.dtype == object or arr.dtype.kind in "USV":
-                raise ValueError(f"stream {group}/{name}: dtype {arr.dtype} is not a numeric array")
-            if arr.ndim == 0 or len(arr) != len(t):
-                raise ValueError(f"stream {group}/{name}: length {arr.shape[:1]} differs from t_s ({len(t)})")
+def episode_index(path: str | os.PathLike) -> int:
+    """The index in an episode directory's name (root/<task>/episode_000042 -> 42)."""
+    return int(EPISODE_RE.match(Path(path).name).group(1))
 
 
 # ---- provenance ----------------------------------------------------------------------------------
@@ -185,7 +155,7 @@ def provenance() -> dict:
             "numpy_version": np.__version__}
 
 
-# ---- file formats --------------------------------------------------------------------------------
+# ---- digests -------------------------------------------------------------------------------------
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
@@ -195,40 +165,22 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def meta_digest(meta: dict) -> str:
+    """sha256 of the sorted, compact JSON of every field of meta.json but the digest itself. The
+    files' sizes and sha256 are fields, so this one value seals the whole episode: an edited
+    outcome, variation or file list fails it like a flipped byte does. It catches damage and
+    edits, not forgery (anyone can recompute it)."""
+    rest = {k: v for k, v in meta.items() if k != META_DIGEST_KEY}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":"), allow_nan=False)
+                          .encode()).hexdigest()
+
+
 def _fsync(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def _write_video(path: Path, frames: np.ndarray, fps: float) -> None:
-    import av
-
-    T, H, W, _ = frames.shape
-    with av.open(str(path), "w") as out:
-        stream = out.add_stream(VIDEO_CODEC, rate=int(round(fps)))
-        stream.width, stream.height, stream.pix_fmt = W, H, "rgb24"
-        # crf 0 with libx264rgb is exactly lossless; ultrafast measured 4x cheaper than veryfast
-        # for ~30% more bytes, and bytes are far inside the budget.
-        stream.options = {"crf": "0", "preset": "ultrafast"}
-        stream.codec_context.thread_count = 1  # collection runs one worker per core
-        for img in frames:
-            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
-                out.mux(packet)
-        for packet in stream.encode():
-            out.mux(packet)
-
-
-def _read_video(path: Path) -> np.ndarray:
-    import av
-
-    with av.open(str(path)) as inp:
-        frames = [f.to_ndarray(format="rgb24") for f in inp.decode(video=0)]
-    if not frames:
-        raise ValueError("no decodable frames")
-    return np.stack(frames)
 
 
 # ---- writing -------------------------------------------------------------------------------------
@@ -278,7 +230,7 @@ def _write_files(tmp: Path, episode: dict, fsync: bool) -> None:
             arr = np.asarray(arr)
             if is_video_stream(arr) and len(arr) > 0:
                 rel, fmt = f"{group}/{name}.mp4", VIDEO_FORMAT
-                _write_video(tmp / rel, arr, rates[group])
+                write_video(tmp / rel, arr, rates[group])
             else:
                 rel, fmt = f"{group}/{name}.npy", "npy"
                 np.save(tmp / rel, np.ascontiguousarray(arr), allow_pickle=False)
@@ -292,6 +244,8 @@ def _write_files(tmp: Path, episode: dict, fsync: bool) -> None:
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "streams": streams_meta, "files": files}
     meta.setdefault("provenance", provenance())
+    meta = json.loads(json.dumps(meta, allow_nan=False))   # the digest is of what a reader will parse
+    meta[META_DIGEST_KEY] = meta_digest(meta)
     with open(tmp / META_FILE, "w") as f:
         json.dump(meta, f, indent=1, allow_nan=False)
         f.flush()
@@ -302,6 +256,9 @@ def _write_files(tmp: Path, episode: dict, fsync: bool) -> None:
 # ---- reading -------------------------------------------------------------------------------------
 
 def read_meta(path: str | os.PathLike) -> dict:
+    """meta.json of an episode, checked before anything trusts it: its digest, the layout of its
+    file entries, and that each entry stays inside the episode directory. Raises
+    EpisodeCorruptError naming the episode and what is wrong."""
     path = Path(path)
     try:
         with open(path / META_FILE) as f:
@@ -310,11 +267,33 @@ def read_meta(path: str | os.PathLike) -> dict:
         raise EpisodeCorruptError(f"episode {path}: no {META_FILE} (not a complete episode)") from e
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise EpisodeCorruptError(f"episode {path}: {META_FILE} is not valid JSON ({e})") from e
-    if not isinstance(meta, dict) or "files" not in meta or "streams" not in meta:
+    if not (isinstance(meta, dict) and isinstance(meta.get("files"), dict) and isinstance(meta.get("streams"), dict)):
         raise EpisodeCorruptError(f"episode {path}: {META_FILE} lacks 'files'/'streams'")
-    if meta.get("schema_version", 0) > SCHEMA_VERSION:
-        raise EpisodeCorruptError(f"episode {path}: schema_version {meta['schema_version']} is newer than "
+    version = meta.get("schema_version", 0)
+    if not isinstance(version, int):
+        raise EpisodeCorruptError(f"episode {path}: {META_FILE} has schema_version {version!r}, not an integer")
+    if version > SCHEMA_VERSION:
+        raise EpisodeCorruptError(f"episode {path}: schema_version {version} is newer than "
                                   f"this reader ({SCHEMA_VERSION}); update fawam")
+    if version >= DIGEST_SINCE_SCHEMA or META_DIGEST_KEY in meta:
+        if meta.get(META_DIGEST_KEY) != meta_digest(meta):
+            what = "does not match its digest" if META_DIGEST_KEY in meta else "has no digest"
+            raise EpisodeCorruptError(f"episode {path}: {META_FILE} {what} (edited or damaged after writing); "
+                                      "restore it or collect the episode again")
+    else:  # one warning per task directory: the message names it, the default filter shows it once
+        warnings.warn(f"{path.parent}: episodes written with schema_version {version} have no {META_FILE} digest; "
+                      f"their {META_FILE} is read unchecked (collect them again to seal them)",
+                      UnsealedEpisodeWarning, stacklevel=1)
+    top = path.resolve()
+    for rel, info in meta["files"].items():
+        if not isinstance(info, dict) or any(k not in info for k in FILE_KEYS) or info["group"] not in meta["streams"]:
+            raise EpisodeCorruptError(f"episode {path}: {META_FILE} entry {rel!r} needs {FILE_KEYS} and a group "
+                                      "of 'streams'")
+        # No absolute path, no '..', no symlink leading out: meta.json never makes a reader open
+        # a file elsewhere.
+        if PurePosixPath(rel).is_absolute() or ".." in PurePosixPath(rel).parts \
+                or not (path / rel).resolve().is_relative_to(top):
+            raise EpisodeCorruptError(f"episode {path}: {META_FILE} entry {rel!r} points outside the episode directory")
     return meta
 
 
@@ -349,7 +328,7 @@ def load_episode(path: str | os.PathLike, images: bool = True, verify: bool = Tr
             if info["format"] == "npy":
                 arr = np.load(path / rel, allow_pickle=False)
             elif info["format"] == VIDEO_FORMAT:
-                arr = _read_video(path / rel)
+                arr = read_video(path / rel)
             else:
                 raise EpisodeCorruptError(f"episode {path}: file {rel} has unknown format {info['format']!r}")
         except EpisodeCorruptError:
@@ -385,27 +364,28 @@ class EpisodeStore:
 
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
-        self.skipped: list[tuple[Path, str]] = []  # (episode, reason) of the last iteration
+        self.skipped: list[tuple[Path, str]] = []  # (episode, reason) of the last iteration or scan
 
     def tasks(self) -> list[str]:
         if not self.root.is_dir():
             return []
         return sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("."))
 
-    def episodes(self, task: str | None = None) -> list[Path]:
-        """Complete episode directories (named episode_<index>, holding meta.json), by task and index."""
+    def _episode_dirs(self, tasks: Iterable[str] | None) -> list[Path]:
+        """Directories named episode_<index>, by task and index, complete or not."""
         out = []
-        for t in ([task] if task is not None else self.tasks()):
+        for t in (self.tasks() if tasks is None else tasks):
             d = self.root / t
-            if not d.is_dir():
-                continue
-            eps = [(int(m.group(1)), p) for p in d.iterdir()
-                   if (m := EPISODE_RE.match(p.name)) and (p / META_FILE).is_file()]
-            out += [p for _, p in sorted(eps)]
+            if d.is_dir():
+                out += sorted((p for p in d.iterdir() if EPISODE_RE.match(p.name)), key=episode_index)
         return out
 
+    def episodes(self, task: str | None = None) -> list[Path]:
+        """Complete episode directories (named episode_<index>, holding meta.json), by task and index."""
+        return [p for p in self._episode_dirs(None if task is None else [task]) if (p / META_FILE).is_file()]
+
     def completed_indices(self, task: str) -> set[int]:
-        return {int(EPISODE_RE.match(p.name).group(1)) for p in self.episodes(task)}
+        return {episode_index(p) for p in self.episodes(task)}
 
     def path(self, task: str, index: int) -> Path:
         return self.root / task / episode_dir_name(index)
@@ -428,10 +408,35 @@ class EpisodeStore:
                 continue
             yield ep
 
+    def scan(self, tasks: Iterable[str] | None = None, keep: Callable[[dict], bool] | None = None
+             ) -> list[tuple[Path, dict]]:
+        """(path, meta) of every complete episode of `tasks` (default all) whose meta `keep` accepts,
+        meta.json and files verified (no decoding). Damaged ones are left out, kept in `skipped`
+        and named in one CorruptEpisodeWarning: training's episode selection, which one damaged
+        episode must not stop."""
+        self.skipped, out = [], []
+        for p in self._episode_dirs(tasks):
+            if not (p / META_FILE).is_file():
+                continue
+            try:
+                meta = read_meta(p)
+                if keep is None or keep(meta):
+                    out.append((p, verify_episode(p, meta)))
+            except EpisodeCorruptError as e:
+                self.skipped.append((p, str(e)))
+        if self.skipped:
+            warnings.warn(f"skipping {len(self.skipped)} damaged episode(s) under {self.root}: "
+                          + "; ".join(reason for _, reason in self.skipped), CorruptEpisodeWarning, stacklevel=2)
+        return out
+
     def verify(self, task: str | None = None) -> list[tuple[Path, str]]:
-        """(episode, reason) for every complete episode whose files fail their checks (no decoding)."""
+        """(episode, reason) for every damaged episode of `task` (default all): a directory under an
+        episode's name whose meta.json is missing, unreadable or edited, or whose files fail their
+        size / sha256 checks (no decoding). What collection asks after a run: a non-empty answer
+        means those indices (`episode_index(path)`) are not complete; remove the directories (or
+        write with overwrite=True) and collect them again."""
         bad = []
-        for p in self.episodes(task):
+        for p in self._episode_dirs(None if task is None else [task]):
             try:
                 verify_episode(p)
             except EpisodeCorruptError as e:

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fawam.data.store import Episode, EpisodeStore, read_meta
+from fawam.data.store import Episode, EpisodeStore
 from fawam.suite import CAMERAS, TASK_NAMES
 
 ACTION_REPRS = ("delta", "absolute")
@@ -133,11 +133,14 @@ class EpisodeRef:
 
 
 def select_episodes(root, split: str, config: WindowConfig, tasks=None,
-                    max_per_task: int | None = None) -> list[EpisodeRef]:
-    """Episodes of the store for `split` in {"train", "heldout", "all"} (meta.json only, no data read).
+                    max_per_task: int | None = None, skipped: list | None = None) -> list[EpisodeRef]:
+    """Episodes of the store for `split` in {"train", "heldout", "all"} (meta.json and file
+    checksums verified, nothing decoded).
 
     Only successful episodes unless `config.successful_only` is False; `tasks` restricts the
-    tasks (default: every task of the store that is in config.tasks)."""
+    tasks (default: every task of the store that is in config.tasks). Damaged episodes are
+    skipped with one CorruptEpisodeWarning naming them, so one bad episode never stops a run;
+    `skipped`, if given, receives their (path, reason)."""
     if split not in ("train", "heldout", "all"):
         raise ValueError(f"split must be 'train', 'heldout' or 'all', got {split!r}")
     store = EpisodeStore(root)
@@ -147,22 +150,27 @@ def select_episodes(root, split: str, config: WindowConfig, tasks=None,
     unknown = [t for t in names if t not in config.tasks]
     if unknown:
         raise ValueError(f"tasks {unknown} are not in the task vocabulary {list(config.tasks)}")
-    out = []
-    for task in names:
-        n = 0
-        for p in store.episodes(task):
-            meta = read_meta(p)
-            if config.successful_only and not meta.get("success", False):
-                continue
-            seed = int(meta.get("seed", meta["episode_index"]))
-            held = is_heldout(seed, config.heldout_every)
-            if split == "all" or (split == "heldout") == held:
-                out.append(EpisodeRef(p, task, seed, bool(meta.get("success", False)), int(meta["num_frames"]),
-                                      str(meta.get("instruction", task.replace("_", " ")))))
-                n += 1
-                if max_per_task is not None and n >= max_per_task:
-                    break
+
+    def keep(meta: dict) -> bool:
+        if config.successful_only and not meta.get("success", False):
+            return False
+        return split == "all" or (split == "heldout") == is_heldout(_seed(meta), config.heldout_every)
+
+    out, per_task = [], {}
+    for p, meta in store.scan(names, keep):
+        task = p.parent.name
+        if max_per_task is not None and per_task.get(task, 0) >= max_per_task:
+            continue
+        per_task[task] = per_task.get(task, 0) + 1
+        out.append(EpisodeRef(p, task, _seed(meta), bool(meta.get("success", False)), int(meta["num_frames"]),
+                              str(meta.get("instruction", task.replace("_", " ")))))
+    if skipped is not None:
+        skipped += store.skipped
     return out
+
+
+def _seed(meta: dict) -> int:
+    return int(meta.get("seed", meta["episode_index"]))
 
 
 # ---- windows -----------------------------------------------------------------------------------

@@ -49,7 +49,7 @@ import torch
 import torch.nn as nn
 
 from fawam.data.normalize import Normalizer, Stats
-from fawam.data.store import EpisodeStore, load_episode, read_meta
+from fawam.data.store import EpisodeStore, load_episode
 from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
@@ -183,18 +183,18 @@ def _roots(root) -> list:
     return list(root) if isinstance(root, (list, tuple)) else [root]
 
 
-def intervention_episodes(root, tasks=None) -> list[tuple[Path, dict]]:
-    """(path, meta) of every intervention episode under `root` (one store or a list of them)."""
+def intervention_episodes(root, tasks=None, skipped: list | None = None) -> list[tuple[Path, dict]]:
+    """(path, meta) of every intervention episode under `root` (one store or a list of them),
+    meta.json and files verified. Damaged episodes are skipped with one CorruptEpisodeWarning per
+    store naming them; `skipped`, if given, receives their (path, reason)."""
     out = []
     for r in _roots(root):
         store = EpisodeStore(r)
         if not store.root.is_dir():
             raise FileNotFoundError(f"intervention store {store.root} does not exist (fawam collect --interventions)")
-        for task in (tasks or store.tasks()):
-            for p in store.episodes(task):
-                m = read_meta(p)
-                if m.get("kind") == "intervention":
-                    out.append((p, m))
+        out += store.scan(tasks or None, keep=lambda m: m.get("kind") == "intervention")
+        if skipped is not None:
+            skipped += store.skipped
     if not out:
         raise FileNotFoundError(f"no intervention episodes under {_roots(root)}" + (f" for {list(tasks)}" if tasks else ""))
     return out
