@@ -50,7 +50,8 @@ def flip_byte(path) -> None:
 # ---- an edited meta.json -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("field,value", [("success", True), ("failure_reason", "timeout"),
-                                         ("variation", {"board_height_m": 9.0})])
+                                         ("variation", {"board_height_m": 9.0}),
+                                         ("variation", {"board_height_m": float("nan")})])
 def test_an_edited_meta_field_is_refused_by_every_reader(tmp_path, field, value):
     paths = write_synthetic_store(tmp_path, seeds=(0, 1, 2, 9), failed_seeds=(1,))
     edited = paths[1]                                   # a failure, now claiming `value`
@@ -59,7 +60,7 @@ def test_an_edited_meta_field_is_refused_by_every_reader(tmp_path, field, value)
     write_meta(edited, meta)
 
     for read in (read_meta, verify_episode, load_episode):
-        with pytest.raises(EpisodeCorruptError, match=r"episode_000001.*meta\.json.*edited"):
+        with pytest.raises(EpisodeCorruptError, match=r"episode_000001.*meta\.json.*(edited|not valid JSON)"):
             read(edited)
     with pytest.raises(EpisodeCorruptError, match="episode_000001"):
         plot_episode(edited, tmp_path / "ep.png")

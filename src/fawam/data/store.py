@@ -255,6 +255,10 @@ def _write_files(tmp: Path, episode: dict, fsync: bool) -> None:
 
 # ---- reading -------------------------------------------------------------------------------------
 
+def _refuse_nonfinite(constant: str):
+    raise ValueError(f"non-finite number {constant}")
+
+
 def read_meta(path: str | os.PathLike) -> dict:
     """meta.json of an episode, checked before anything trusts it: its digest, the layout of its
     file entries, and that each entry stays inside the episode directory. Raises
@@ -262,10 +266,10 @@ def read_meta(path: str | os.PathLike) -> dict:
     path = Path(path)
     try:
         with open(path / META_FILE) as f:
-            meta = json.load(f)
+            meta = json.load(f, parse_constant=_refuse_nonfinite)   # written strict: NaN is an edit
     except FileNotFoundError as e:
         raise EpisodeCorruptError(f"episode {path}: no {META_FILE} (not a complete episode)") from e
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except ValueError as e:  # JSONDecodeError, UnicodeDecodeError, a non-finite number
         raise EpisodeCorruptError(f"episode {path}: {META_FILE} is not valid JSON ({e})") from e
     if not (isinstance(meta, dict) and isinstance(meta.get("files"), dict) and isinstance(meta.get("streams"), dict)):
         raise EpisodeCorruptError(f"episode {path}: {META_FILE} lacks 'files'/'streams'")
@@ -286,7 +290,9 @@ def read_meta(path: str | os.PathLike) -> dict:
                       UnsealedEpisodeWarning, stacklevel=1)
     top = path.resolve()
     for rel, info in meta["files"].items():
-        if not isinstance(info, dict) or any(k not in info for k in FILE_KEYS) or info["group"] not in meta["streams"]:
+        if not (isinstance(info, dict) and all(k in info for k in FILE_KEYS)
+                and all(isinstance(info[k], str) for k in ("group", "name", "format", "dtype", "sha256"))
+                and info["group"] in meta["streams"]):
             raise EpisodeCorruptError(f"episode {path}: {META_FILE} entry {rel!r} needs {FILE_KEYS} and a group "
                                       "of 'streams'")
         # No absolute path, no '..', no symlink leading out: meta.json never makes a reader open
