@@ -142,9 +142,13 @@ def test_verify_lists_every_damaged_episode_of_a_task(tmp_path):
     meta["num_frames"] = 7
     write_meta(paths[1], meta)
     (paths[2] / "meta.json").unlink()                   # a directory under a real name, no meta.json
+    text = (paths[3] / "meta.json").read_text()
+    (paths[3] / "meta.json").write_text(text.replace('"num_frames": 40', '"num_frames": 1e999'))  # parses as inf
+    (tmp_path / TASK / "episode_000009").write_text("not an episode")
     bad = EpisodeStore(tmp_path).verify(TASK)
-    assert [p for p, _ in bad] == paths[:3]
+    assert [p for p, _ in bad] == paths
     assert "image.top.mp4" in bad[0][1] and "edited" in bad[1][1] and "meta.json" in bad[2][1]
+    assert "edited" in bad[3][1]
 
 
 # ---- episodes written before the digest ----------------------------------------------------------

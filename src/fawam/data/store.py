@@ -280,7 +280,11 @@ def read_meta(path: str | os.PathLike) -> dict:
         raise EpisodeCorruptError(f"episode {path}: schema_version {version} is newer than "
                                   f"this reader ({SCHEMA_VERSION}); update fawam")
     if version >= DIGEST_SINCE_SCHEMA or META_DIGEST_KEY in meta:
-        if meta.get(META_DIGEST_KEY) != meta_digest(meta):
+        try:
+            sealed = meta.get(META_DIGEST_KEY) == meta_digest(meta)
+        except ValueError:  # a number beyond float range (1e999 parses as inf)
+            sealed = False
+        if not sealed:
             what = "does not match its digest" if META_DIGEST_KEY in meta else "has no digest"
             raise EpisodeCorruptError(f"episode {path}: {META_FILE} {what} (edited or damaged after writing); "
                                       "restore it or collect the episode again")
@@ -383,7 +387,7 @@ class EpisodeStore:
         for t in (self.tasks() if tasks is None else tasks):
             d = self.root / t
             if d.is_dir():
-                out += sorted((p for p in d.iterdir() if EPISODE_RE.match(p.name)), key=episode_index)
+                out += sorted((p for p in d.iterdir() if EPISODE_RE.match(p.name) and p.is_dir()), key=episode_index)
         return out
 
     def episodes(self, task: str | None = None) -> list[Path]:
@@ -391,6 +395,7 @@ class EpisodeStore:
         return [p for p in self._episode_dirs(None if task is None else [task]) if (p / META_FILE).is_file()]
 
     def completed_indices(self, task: str) -> set[int]:
+        """Indices complete on disk (not verified: `verify` tells which of them are damaged)."""
         return {episode_index(p) for p in self.episodes(task)}
 
     def path(self, task: str, index: int) -> Path:
@@ -416,14 +421,12 @@ class EpisodeStore:
 
     def scan(self, tasks: Iterable[str] | None = None, keep: Callable[[dict], bool] | None = None
              ) -> list[tuple[Path, dict]]:
-        """(path, meta) of every complete episode of `tasks` (default all) whose meta `keep` accepts,
-        meta.json and files verified (no decoding). Damaged ones are left out, kept in `skipped`
-        and named in one CorruptEpisodeWarning: training's episode selection, which one damaged
-        episode must not stop."""
+        """(path, meta) of every episode of `tasks` (default all) whose meta `keep` accepts, meta.json
+        and files verified (no decoding). Damaged ones (as `verify` finds them) are left out, kept
+        in `skipped` and named in one CorruptEpisodeWarning: training's episode selection, which
+        one damaged episode must not stop."""
         self.skipped, out = [], []
         for p in self._episode_dirs(tasks):
-            if not (p / META_FILE).is_file():
-                continue
             try:
                 meta = read_meta(p)
                 if keep is None or keep(meta):
