@@ -5,6 +5,8 @@ controller) is checked, clipped to the task workspace, and held while physics ru
 the wrist wrench is sampled at 120 Hz (four samples a step), tared and low-passed causally;
 the three cameras render once. A task file supplies the scene, the controlled variation, the
 perturbation, the per-tick task physics (erasing, peeling, ...) and the success rule.
+`reset(options={"variation": {...}})` sets variation fields inside the task's `variation_ranges`;
+`"out_of_distribution": True` widens them to its physical `variation_limits`, never further.
 
 Failure rules common to all tasks (a task adds its own, e.g. jammed or toppled):
   over_force    contact normal force above the task's limit at any wrench tick
@@ -27,6 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from fawam.signal import Tare, WrenchFilter
+from fawam.sim.inputs import check_variation, real_array
 from fawam.sim.robot import JOINTS, ImpedanceGains, ToolSpec, robot_xml
 from fawam.sim.sensors import WrenchNoise, WrenchSensor
 from fawam.suite import (CAMERAS, CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
@@ -112,6 +115,7 @@ class ContactTaskEnv(gym.Env):
     task_name: str = ""
     instruction: str = ""
     variation_ranges: dict[str, tuple[float, float]] = {}
+    variation_limits: dict[str, tuple[float, float]] = {}  # the widest the scene stays sound at
     perturbation_time_range_s: tuple[float, float] = (4.0, 8.0)
     perturbation_duration_s: float = 0.5
     max_force_n: float = 60.0
@@ -206,6 +210,7 @@ class ContactTaskEnv(gym.Env):
         self.variation: dict[str, float] = {}
         self.perturbation: dict[str, float] = {}
         self.t_s = 0.0
+        self._needs_reset = True
 
     def _build_xml(self) -> str:
         body, actuators, sensors = robot_xml(self.tool, self.config.gains, self.workspace_lo, self.workspace_hi)
@@ -305,16 +310,13 @@ class ContactTaskEnv(gym.Env):
     # ---- gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        self._needs_reset = True
         rng = self.np_random
         variation = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in self.variation_ranges.items()}
         perturbation = self.sample_perturbation(rng)
         perturbation["t_s"] = float(rng.uniform(*self.perturbation_time_range_s))
         sensor_seed = int(rng.integers(2**31))
-        for k, v in (options.get("variation") or {}).items():
-            if k not in self.variation_ranges:
-                raise ValueError(f"{self.task_name}: unknown variation {k!r}; valid: {sorted(self.variation_ranges)}")
-            variation[k] = float(v)
+        variation.update(check_variation(self.task_name, options or {}, self.variation_ranges, self.variation_limits))
         self.variation, self.perturbation = variation, perturbation
         self._perturb_frac = 0.0
         self._jam_s = 0.0
@@ -345,6 +347,7 @@ class ContactTaskEnv(gym.Env):
         self._done_reason: str | None = None
         self._success = False
         self._last = self._empty_tick_record()
+        self._needs_reset = False
         return self.observation(), self._info(action_clipped=False)
 
     def _physics_wrench(self) -> np.ndarray:
@@ -358,7 +361,7 @@ class ContactTaskEnv(gym.Env):
 
     def check_action(self, action) -> np.ndarray:
         """Raise a clear error for a malformed action; never touches the simulation."""
-        a = np.asarray(action, dtype=np.float64)
+        a = real_array(action, "action")
         if a.shape != (6,):
             raise ValueError(f"action must have shape (6,) = target wrist pose [x, y, z, rx, ry, rz]; got {a.shape}")
         if not np.all(np.isfinite(a)):
@@ -375,6 +378,12 @@ class ContactTaskEnv(gym.Env):
     def episode_over(self) -> bool:
         return self._success or self._done_reason is not None
 
+    def _check_can_advance(self, call: str) -> None:
+        if self._needs_reset:
+            raise gym.error.ResetNeeded(f"{self.task_name}: {call}() before reset() (or after a reset that failed); call reset() first")
+        if self.episode_over:
+            raise RuntimeError(f"{self.task_name}: {call}() after the episode ended; call reset()")
+
     def tick(self, action) -> dict:
         """Advance one wrench period (1/120 s) holding the target wrist pose `action`.
 
@@ -382,9 +391,8 @@ class ContactTaskEnv(gym.Env):
         corrector may run at up to 120 Hz). Same checking and clipping as `step`. Returns the
         tick record: t_s, wrench_raw [6], wrench_filtered [6], contact_force_n, action_clipped,
         and the episode status (success, failure_reason, terminated, truncated)."""
+        self._check_can_advance("tick")
         a = self.check_action(action)
-        if self.episode_over:
-            raise RuntimeError(f"{self.task_name}: tick() after the episode ended; call reset()")
         target, clipped = self.clip_action(a)
         rec = self._advance(target)
         rec["action_clipped"] = clipped
@@ -419,9 +427,8 @@ class ContactTaskEnv(gym.Env):
                 "terminated": terminated, "truncated": truncated}
 
     def step(self, action):
+        self._check_can_advance("step")
         a = self.check_action(action)
-        if self.episode_over:
-            raise RuntimeError(f"{self.task_name}: step() after the episode ended; call reset()")
         target, clipped = self.clip_action(a)
         rec = self._empty_tick_record()
         terminated = truncated = False

@@ -38,6 +38,9 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     instruction = "erase the ink from the whiteboard"
     variation_ranges = {"inclination_rad": (np.deg2rad(-15.0), np.deg2rad(15.0)),
                         "height_m": (-0.015, 0.015)}
+    # Past 0.35 rad (and the 8 degree tilt) the eraser cannot lie flat within the wrist's 0.5 rad;
+    # past 4 cm the raised board nears the eraser's start, the lowered ink leaves the reach.
+    variation_limits = {"inclination_rad": (-0.35, 0.35), "height_m": (-0.04, 0.04)}
     perturbation_time_range_s = (3.0, 8.0)
     force_band_n = (5.0, 16.0)
     nominal_force_n = 10.0     # what the expert presses with; the simulated operator's target

@@ -50,6 +50,9 @@ class PeelCucumberEnv(ContactTaskEnv):
     task_name = "peel_cucumber"
     instruction = "peel the skin strip off the top of the cucumber"
     variation_ranges = {"height_m": (-0.025, 0.025)}
+    # Past 5 cm (and the 15 mm shift) the raised cucumber nears the blade's start pose, or the
+    # lowered one leaves the wrist's reach (workspace z >= 3 cm).
+    variation_limits = {"height_m": (-0.05, 0.05)}
     perturbation_time_range_s = (2.5, 5.0)
     force_band_n = (4.5, 11.5)
     nominal_force_n = 8.0      # what the expert presses with; the simulated operator's target

@@ -72,6 +72,9 @@ class PivotBoxEnv(ContactTaskEnv):
     task_name = "pivot_box"
     instruction = "push the box against the stop and pivot it upright"
     variation_ranges = {"stop_x_m": (-0.02, 0.02), "gap_m": (0.005, 0.03), "box_y_m": (-0.02, 0.02)}
+    # A negative gap puts the box inside the stop; past these the box (or the 3 cm shove) leaves
+    # the table or the stop's span: stop_x + gap + box length <= 24 cm, |box_y| + 5 + 3 cm <= 12 cm.
+    variation_limits = {"stop_x_m": (-0.1, 0.06), "gap_m": (0.0, 0.06), "box_y_m": (-0.04, 0.04)}
     perturbation_time_range_s = (1.5, 4.0)
     perturbation_duration_s = 0.5
     shove_kp_n_per_m = 3000.0

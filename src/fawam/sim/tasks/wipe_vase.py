@@ -70,6 +70,9 @@ class WipeVaseEnv(ContactTaskEnv):
     task_name = "wipe_vase"
     instruction = "wipe the dirt off the side of the vase"
     variation_ranges = {"inclination_rad": (np.deg2rad(-12.0), np.deg2rad(12.0))}
+    # Below -15 degrees the tail sinks into the table; past 25 degrees (and the 5 degree raise)
+    # the wrist's tilt along the axis nears its 0.7 rad limit.
+    variation_limits = {"inclination_rad": (np.deg2rad(-15.0), np.deg2rad(25.0))}
     perturbation_time_range_s = (4.0, 9.0)
     force_band_n = (4.0, 14.0)
     nominal_force_n = 9.0      # what the expert presses with; the simulated operator's target
