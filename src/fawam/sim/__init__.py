@@ -49,9 +49,8 @@ def make_expert(task: str, env, mode: str = "privileged", seed: int | None = Non
 
 
 def register_envs() -> None:
+    """Register the four Gymnasium ids (idempotent). The entry points are strings, so MuJoCo and
+    the task modules load only when `gym.make` builds an env; `import fawam` calls this."""
     for name, (mod, cls, _, gym_id) in TASKS.items():
         if gym_id not in gym.registry:
             gym.register(id=gym_id, entry_point=f"{mod}:{cls}", max_episode_steps=None)
-
-
-register_envs()
