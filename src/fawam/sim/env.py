@@ -380,7 +380,7 @@ class ContactTaskEnv(gym.Env):
 
     def _check_can_advance(self, call: str) -> None:
         if self._needs_reset:
-            raise gym.error.ResetNeeded(f"{self.task_name}: {call}() before reset() (or after a reset that failed); call reset() first")
+            raise gym.error.ResetNeeded(f"{self.task_name}: {call}() before reset() (or after one that failed)")
         if self.episode_over:
             raise RuntimeError(f"{self.task_name}: {call}() after the episode ended; call reset()")
 

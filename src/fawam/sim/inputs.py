@@ -14,11 +14,11 @@ RESET_OPTIONS = ("variation", "out_of_distribution")
 def real_array(value, what: str) -> np.ndarray:
     """`value` as float64, refused unless it holds only real integers or floats (no bool,
     string, complex or object entries)."""
-    kind = np.asarray(value).dtype.kind
-    if kind not in "iuf":
-        raise ValueError(f"{what} must hold real numbers (int or float); got dtype {np.asarray(value).dtype} "
+    a = np.asarray(value)
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{what} must hold real numbers (int or float); got dtype {a.dtype} "
                          f"from {type(value).__name__} {value!r}")
-    return np.asarray(value, dtype=np.float64)
+    return a.astype(np.float64)
 
 
 def check_variation(task: str, options: dict, ranges: dict[str, tuple[float, float]],
@@ -41,9 +41,11 @@ def check_variation(task: str, options: dict, ranges: dict[str, tuple[float, flo
         if np.ndim(v) != 0:
             raise ValueError(f"{task}: variation {k!r} must be one number; got {v!r}")
         x = float(real_array(v, f"{task}: variation {k!r}"))
-        lo, hi = limits.get(k, ranges[k]) if ood else ranges[k]
-        if not lo <= x <= hi:  # also refuses NaN
-            where = "physical limits" if ood else "training range (out_of_distribution=True allows the physical limits)"
-            raise ValueError(f"{task}: variation {k}={v!r} outside its {where} [{lo:.6g}, {hi:.6g}]")
+        (lo, hi), (lim_lo, lim_hi) = ranges[k], limits.get(k, ranges[k])
+        if ood and not lim_lo <= x <= lim_hi:  # also refuses NaN
+            raise ValueError(f"{task}: variation {k}={v!r} outside its physical limits [{lim_lo:.6g}, {lim_hi:.6g}]")
+        if not ood and not lo <= x <= hi:
+            raise ValueError(f"{task}: variation {k}={v!r} outside its training range [{lo:.6g}, {hi:.6g}]; "
+                             f"out_of_distribution=True allows its physical limits [{lim_lo:.6g}, {lim_hi:.6g}]")
         out[k] = x
     return out
