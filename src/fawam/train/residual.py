@@ -54,7 +54,7 @@ from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, rea
 from fawam.policies.residual_corrector import corrector_features
 from fawam.presets import ResidualTrainConfig
 from fawam.train.data import BalancedBatches, TensorSet
-from fawam.train.stages import Stage, warn_if_nothing_held_out
+from fawam.train.stages import Stage, skipped_damaged, warn_if_nothing_held_out
 from fawam.train.trainer import run_stage
 
 STAGE = "residual"
@@ -157,10 +157,12 @@ def intervention_episodes(root, tasks=None, skipped: list | None = None) -> list
     return out
 
 
-def load_samples(root, config: ResidualConfig, tasks=None, heldout_every: int = 10) -> tuple[Samples, Samples | None]:
-    """(train, held-out) samples of every intervention episode under root."""
+def load_samples(root, config: ResidualConfig, tasks=None, heldout_every: int = 10,
+                 skipped: list | None = None) -> tuple[Samples, Samples | None]:
+    """(train, held-out) samples of every intervention episode under root; `skipped`, if given,
+    receives the damaged episodes left out, (path, reason) each."""
     train, held = [], []
-    for p, m in intervention_episodes(root, tasks):
+    for p, m in intervention_episodes(root, tasks, skipped):
         (held if is_heldout(int(m["seed"]), heldout_every) else train).append(episode_samples(p, config))
     if not train:
         raise ValueError(f"all intervention episodes under {root} are held out; collect more")
@@ -295,7 +297,8 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
         encoder, wrench_stats, enc_info = load_force_encoder(force_encoder, mc.force)
     if encoder.config != mc.force:
         mc.force = encoder.config            # the encoder decides c_t's size
-    train_s, held_s = load_samples(data_root, mc, tasks, tc.heldout_every)
+    skipped: list = []
+    train_s, held_s = load_samples(data_root, mc, tasks, tc.heldout_every, skipped)
     n_held = len(held_s.episodes) if held_s else 0
     warn_if_nothing_held_out(n_held, data_root, tc.heldout_every, "fawam collect --interventions")
     normalizer = fit_normalizer(train_s, mc, wrench_stats)
@@ -304,7 +307,8 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
               "data": {"root": [str(r) for r in _roots(data_root)], "tasks": sorted({e["task"] for e in train_s.episodes}),
                        "train_episodes": len(train_s.episodes), "heldout_episodes": n_held,
                        "train_samples": len(train_s), "train_intervention_samples": n_pos,
-                       "train_seeds": sorted(e["seed"] for e in train_s.episodes)},
+                       "train_seeds": sorted(e["seed"] for e in train_s.episodes),
+                       "skipped_damaged": skipped_damaged(skipped)},
               "norm_names": list(norm_names(mc))}
     torch.manual_seed(tc.seed)
     model = ResidualCorrector(mc, encoder)

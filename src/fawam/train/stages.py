@@ -170,18 +170,26 @@ def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int, collect: 
 
 
 def _episodes(opts, windows):
-    train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task)
-    held = select_episodes(opts.data, "heldout", windows, opts.tasks, opts.max_episodes_per_task)
+    """(train, held-out, skipped): skipped are the damaged episodes left out, (path, reason) each."""
+    skipped: list = []
+    train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task, skipped)
+    held = select_episodes(opts.data, "heldout", windows, opts.tasks, opts.max_episodes_per_task, skipped)
     if not train:
         raise ValueError(f"no successful training episodes in {opts.data} (tasks {opts.tasks or 'all'})")
     warn_if_nothing_held_out(len(held), opts.data, windows.heldout_every)
-    return train, held
+    return train, held, skipped
 
 
-def _data_info(opts, train: list[EpisodeRef], held: list[EpisodeRef]) -> dict:
+def skipped_damaged(skipped: list) -> dict[str, str]:
+    """The run's record of the damaged episodes its data selection skipped: path -> reason."""
+    return {str(p): reason for p, reason in sorted(skipped, key=lambda s: str(s[0]))}
+
+
+def _data_info(opts, train: list[EpisodeRef], held: list[EpisodeRef], skipped: list) -> dict:
     seeds = lambda refs: {t: sorted(r.seed for r in refs if r.task == t) for t in sorted({r.task for r in refs})}  # noqa: E731
     return {"root": str(opts.data), "tasks": sorted({r.task for r in train}), "train_episodes": len(train),
-            "heldout_episodes": len(held), "train_seeds": seeds(train), "heldout_seeds": seeds(held)}
+            "heldout_episodes": len(held), "train_seeds": seeds(train), "heldout_seeds": seeds(held),
+            "skipped_damaged": skipped_damaged(skipped)}
 
 
 def _instructions(refs: list[EpisodeRef]) -> dict:
@@ -191,11 +199,11 @@ def _instructions(refs: list[EpisodeRef]) -> dict:
     return out
 
 
-def _base_config(opts, preset, windows, tp, cfg, train, held) -> dict:
+def _base_config(opts, preset, windows, tp, cfg, train, held, skipped) -> dict:
     return {"stage": opts.stage, "preset": opts.preset, "model": preset.to_dict(), "windows": windows.to_dict(),
             "instructions": _instructions(train + held),
             "sampling": {"action_steps": tp.action_steps, "video_steps": tp.video_steps},
-            "train": cfg.to_dict(), "data": _data_info(opts, train, held), "sources": {}}
+            "train": cfg.to_dict(), "data": _data_info(opts, train, held, skipped), "sources": {}}
 
 
 def encode_episode_fn(autoencoder: ConvAutoencoder, batch: int = 192):
@@ -251,12 +259,12 @@ def build_stage(opts: RunOptions, progress=None) -> Stage:
 
 def _ae_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held = _episodes(opts, windows)
+    train, held, skipped = _episodes(opts, windows)
     torch.manual_seed(cfg.seed)
     ae = ConvAutoencoder(preset.autoencoder)
     train_pool = ImagePool(train, windows.cameras, cfg.ae_frame_stride, progress)
     val_pool = ImagePool(held, windows.cameras, cfg.ae_frame_stride * 4) if held else None
-    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
 
     def finish(trained: ConvAutoencoder, rank: int = 0, world: int = 1):
         # Every process encodes its share of the episodes (files are written atomically).
@@ -271,7 +279,7 @@ def _ae_stage(opts, progress):
 
 def _video_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held = _episodes(opts, windows)
+    train, held, skipped = _episodes(opts, windows)
     ae = ConvAutoencoder(preset.autoencoder)
     src, _, _ = _load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
     cache = latent_cache(opts, windows, ae)
@@ -282,7 +290,7 @@ def _video_stage(opts, progress):
     val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1, with_actions=False) if held else None
     torch.manual_seed(cfg.seed)
     video = VideoDiT(preset.video)
-    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
     return Stage("video", config, VideoTrain(video), "video", {"autoencoder": ae}, train_data, val_data, normalizer,
                  cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
@@ -291,7 +299,7 @@ def _video_stage(opts, progress):
 
 def _action_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held = _episodes(opts, windows)
+    train, held, skipped = _episodes(opts, windows)
     ae, video = ConvAutoencoder(preset.autoencoder), VideoDiT(preset.video)
     video_fields = ["model.autoencoder", "model.video", "windows.memory_frames", "windows.future_frames",
                     "windows.memory_stride", "windows.future_stride", "windows.cameras", "windows.tasks",
@@ -310,7 +318,7 @@ def _action_stage(opts, progress):
     val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
     torch.manual_seed(cfg.seed)
     action = ActionDiT(preset.action)
-    config = _base_config(opts, preset, windows, tp, cfg, train, held)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {**saved.get("sources", {}),
                          "video": {"path": str(src), "weights": weights_id(video.state_dict())}}
     keys = ("loss", "action", "force") if preset.action.predict_wrench else ("loss", "action")
