@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from fawam.collect.interventions import INTERVENTION_FIRST_SEED
+from fawam.presets import INTERVENTION_FIRST_SEED
 from fawam.policies.load import load_policy
 from fawam.runtime import ControlLoop
 from fawam.sim import TASK_NAMES, make_env

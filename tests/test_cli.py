@@ -25,3 +25,48 @@ def test_tasks_lists_all_four(capsys):
     out = capsys.readouterr().out
     for name in ("erase_whiteboard", "peel_cucumber", "pivot_box", "wipe_vase"):
         assert name in out
+
+
+# ---- fawam collect: options from fawam.collect.command's dataclasses --------------------------------
+
+def _record_calls(monkeypatch, module, name):
+    calls = []
+
+    def fake(task, episodes, root, **kw):
+        calls.append({"task": task, "episodes": episodes, "root": str(root), **kw})
+        return {"interrupted": False, "damaged": [], "errors": {}}
+
+    monkeypatch.setattr(module, name, fake)
+    monkeypatch.setattr(module, "format_summary", lambda s: "summary")
+    return calls
+
+
+def test_collect_takes_a_repeated_task_and_out_as_root(monkeypatch):
+    from fawam.collect import demos
+
+    calls = _record_calls(monkeypatch, demos, "collect")
+    assert main(["collect", "--task", "wipe_vase", "--task", "pivot_box", "--episodes", "4", "--out", "d",
+                 "--first-seed", "7", "--workers", "3", "--mode", "noisy", "--image-width", "64",
+                 "--image-height", "48", "--perturbation"]) == 0
+    assert [c["task"] for c in calls] == ["wipe_vase", "pivot_box"]
+    assert calls[0] == {"task": "wipe_vase", "episodes": 4, "root": "d", "workers": 3, "first_seed": 7,
+                        "mode": "noisy", "image_width": 64, "image_height": 48, "perturbation": True,
+                        "progress": True, "repair": False}
+
+
+def test_collect_interventions_reads_the_registry_for_episodes_and_seeds(monkeypatch):
+    from fawam.collect import interventions
+    from fawam.presets import INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED
+    from fawam.suite import TASK_NAMES
+
+    calls = _record_calls(monkeypatch, interventions, "collect_interventions")
+    assert main(["collect", "--interventions", "--preset", "tiny", "--no-progress", "--repair"]) == 0
+    assert [c["task"] for c in calls] == list(TASK_NAMES)
+    assert {(c["episodes"], c["first_seed"], c["root"], c["policy"], c["images"], c["repair"], c["progress"])
+            for c in calls} == {(INTERVENTION_EPISODES["tiny"], INTERVENTION_FIRST_SEED, "data/interventions",
+                                 "scripted:noisy", None, True, False)}
+
+
+def test_collect_without_preset_or_episodes_is_a_usage_error(capsys):
+    assert main(["collect", "--task", "wipe_vase"]) == 2
+    assert "give --preset, or --task and --episodes" in capsys.readouterr().err

@@ -3,8 +3,9 @@
 Each subcommand's options are the fields of its config dataclass (`add_options`): a field
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
 `--progress / --no-progress`, a `Literal[...]` lists its choices, a tuple takes several values; help
-texts come from the field's metadata. Hyper-parameter overrides of a preset are added with
-`optional=True`: not given means "the preset's value".
+texts come from the field's metadata, which may also rename the flag (`flag`), add `aliases` and
+make a tuple a repeated flag (`action="append"`: `--task a --task b`). Hyper-parameter overrides of
+a preset are added with `optional=True`: not given means "the preset's value".
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def add_options(parser, cls, seen: set, optional: bool = False, skip=(), title: 
         if not f.init or f.name in skip or f.name in seen:
             continue
         seen.add(f.name)
-        flag = "--" + f.metadata.get("flag", f.name.replace("_", "-"))
+        flags = ["--" + f.metadata.get("flag", f.name.replace("_", "-")), *f.metadata.get("aliases", ())]
         if f.default is not dataclasses.MISSING:
             default = f.default
         elif f.default_factory is not dataclasses.MISSING:
@@ -65,14 +66,20 @@ def add_options(parser, cls, seen: set, optional: bool = False, skip=(), title: 
             kw.update(choices=get_args(tp), type=type(get_args(tp)[0]))
         elif origin in (tuple, list) or tp in (tuple, list):
             args = [a for a in get_args(tp) if a is not Ellipsis]
-            kw.update(nargs="+", type=args[0] if args else float)
+            kw["type"] = args[0] if args else float
+            if f.metadata.get("action") == "append":      # the flag repeated, one value each
+                if kw["default"] is not None:
+                    raise TypeError(f"{cls.__name__}.{f.name}: a repeated option needs the default None")
+                kw["action"] = "append"
+            else:
+                kw["nargs"] = "+"
         elif tp in (int, float, str):
             kw["type"] = tp
         else:
             raise TypeError(f"{cls.__name__}.{f.name}: no command-line form for {tp}")
         if "choices" in f.metadata:
             kw["choices"] = tuple(f.metadata["choices"])
-        target.add_argument(flag, **kw)
+        target.add_argument(*flags, **kw)
 
 
 def options(cls, args: argparse.Namespace, **fixed):
@@ -138,11 +145,9 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    if args.interventions:
-        from fawam.collect.interventions import run_from_args
-    else:
-        from fawam.collect.demos import run_from_args
-    return run_from_args(args)
+    from fawam.collect.command import CollectCommand, InterventionOptions, run
+
+    return run(options(CollectCommand, args), options(InterventionOptions, args))
 
 
 def _cmd_train(args) -> int:
@@ -180,13 +185,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(s, DemoCommand, set())
     s.set_defaults(func=_cmd_demo)
 
-    s = sub.add_parser("collect", help="collect scripted-expert demonstrations (or, with --interventions, "
-                                       "policy rollouts corrected by the simulated operator) into an episode store")
-    from fawam.collect.demos import add_arguments as add_collect_arguments
-    from fawam.collect.interventions import add_arguments as add_intervention_arguments
+    from fawam.collect.command import CollectCommand, InterventionOptions
 
-    add_collect_arguments(s)
-    add_intervention_arguments(s)
+    s = sub.add_parser("collect", help="collect scripted-expert demonstrations (or, with --interventions, "
+                                       "policy rollouts corrected by the simulated operator) into an episode store",
+                       description=sys.modules["fawam.collect.command"].__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    seen = set()
+    add_options(s, CollectCommand, seen)
+    add_options(s, InterventionOptions, seen, title="interventions (fawam collect --interventions)")
     s.set_defaults(func=_cmd_collect)
 
     s = sub.add_parser("train", help="train a stage of FAWAM: ae (0), video (1), action (2), residual (3); "

@@ -60,7 +60,9 @@ COLLECT_PRESETS = {
     "paper": CollectPreset(demos_per_task=90, image_width=256, image_height=192),
 }
 
-# Evaluation seeds start far above any training seed so the two never overlap.
+# Seeds: demonstrations from 0, intervention episodes from INTERVENTION_FIRST_SEED, evaluation from
+# EVAL_FIRST_SEED, far apart so that no two of them overlap.
+INTERVENTION_FIRST_SEED = 500_000
 EVAL_FIRST_SEED = 1_000_000
 
 INTERVENTION_EPISODES = {"tiny": 2, "small": 20, "paper": 20}   # per task (paper: 20)

@@ -11,10 +11,10 @@ simulation mode (inference is free in simulated time, so every chunk applies at 
 operator (fawam.sim.operator) watches the true contact and corrects the commands once per 30 Hz
 step. The policy is a FawamPolicy checkpoint directory, or `scripted:<mode>` (fawam.policies.load;
 `scripted:noisy` by default). Episode i of a task uses env seed first_seed + i (default first
-seed 500000, far from the demonstrations' 0.. and the evaluation's 1000000..; `--first-seed 0`,
-fawam collect's default, means that default) and goes to root/<task>/episode_<i>/ (default root
-data/interventions, never the demonstrations' store). `--preset` sets 20 episodes per task
-(tiny: 2), as the paper's 20.
+seed fawam.presets.INTERVENTION_FIRST_SEED = 500000, far from the demonstrations' 0.. and the
+evaluation's 1000000..) and goes to root/<task>/episode_<i>/ (default root data/interventions,
+never the demonstrations' store). `--preset` sets presets.INTERVENTION_EPISODES per task (small
+and paper: the paper's 20; tiny: 2).
 
 An intervention episode is a demonstration episode (fawam.data.store) with, per 30 Hz frame,
 
@@ -38,17 +38,15 @@ reaction, kind, end).
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from fawam.collect.pool import collect_episodes, report_summaries
+from fawam.collect.pool import collect_episodes, summary_notes
+from fawam.presets import INTERVENTION_FIRST_SEED
 
-INTERVENTION_FIRST_SEED = 500_000
-INTERVENTION_EPISODES = {"tiny": 2, "small": 20, "paper": 20}   # per task (paper: 20)
 DEFAULT_ROOT = "data/interventions"
 
 
@@ -201,9 +199,10 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
 def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DEFAULT_ROOT,
                           policy: str = "scripted:noisy", workers: int = 1, first_seed: int = INTERVENTION_FIRST_SEED,
                           perturbation: bool = False, images: bool | None = None, image_width: int = 128,
-                          image_height: int = 96, progress: bool = True) -> dict:
-    """Collect intervention episodes 0..episodes-1 of `task` under `root`, skipping complete ones.
-    `images` defaults to what the policy needs (a checkpoint reads them, a scripted policy not)."""
+                          image_height: int = 96, progress: bool = True, repair: bool = False) -> dict:
+    """Collect intervention episodes 0..episodes-1 of `task` under `root`, skipping complete ones
+    (`repair`: damaged ones are removed and collected again). `images` defaults to what the
+    policy needs (a checkpoint reads them, a scripted policy not)."""
     from pathlib import Path
 
     from fawam.data.store import provenance
@@ -223,7 +222,7 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
     job = InterventionJob(task, str(root), policy, first_seed, perturbation, bool(images), image_width, image_height,
                           provenance())
     return collect_episodes(job, episodes, workers, progress=progress, desc=f"{task} interventions",
-                            fmt=format_summary)
+                            fmt=format_summary, repair=repair)
 
 
 def format_summary(s: dict) -> str:
@@ -233,46 +232,4 @@ def format_summary(s: dict) -> str:
              f"{s['skipped']} skipped), {s['successes']} successes, failures: {fails}, "
              f"{s['with_interventions']} with interventions, {frac:.0%} of frames corrected, wall {s['wall_s']:.1f} s"
              + (" [interrupted]" if s["interrupted"] else "")]
-    if s["errors"]:
-        lines.append(f"  errors in episodes {', '.join(s['errors'])} (not stored; rerun to retry)")
-    return "\n".join(lines)
-
-
-# ---- command line --------------------------------------------------------------------------------
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The extra options of `fawam collect --interventions` (the parser already has --task,
-    --preset, --episodes, --first-seed, --workers, --image-width/height, --perturbation,
-    --no-progress, --json from fawam.collect.demos.add_arguments)."""
-    g = p.add_argument_group("interventions (fawam collect --interventions)")
-    g.add_argument("--interventions", action="store_true",
-                   help="collect intervention episodes: the policy runs, the simulated operator corrects it")
-    g.add_argument("--policy", default="scripted:noisy",
-                   help="chunk policy: a FawamPolicy checkpoint directory or scripted:<mode> (default scripted:noisy)")
-    g.add_argument("--intervention-root", default=DEFAULT_ROOT,
-                   help=f"episode store of intervention episodes (default {DEFAULT_ROOT}; never the demonstrations')")
-    g.add_argument("--images", action="store_true", help="render and store camera images with a scripted policy")
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    from fawam.presets import get_preset
-    from fawam.sim import TASK_NAMES
-
-    first_seed = args.first_seed if args.first_seed else INTERVENTION_FIRST_SEED
-    if args.preset:
-        episodes = get_preset(INTERVENTION_EPISODES, args.preset)
-        tasks = args.tasks or list(TASK_NAMES)
-    else:
-        if not args.tasks or args.episodes is None:
-            raise SystemExit("collect --interventions: give --preset, or --task and --episodes")
-        episodes, tasks = args.episodes, args.tasks
-    summaries = {}
-    for task in tasks:
-        summaries[task] = collect_interventions(task, episodes, args.intervention_root, policy=args.policy,
-                                                workers=args.workers, first_seed=first_seed,
-                                                perturbation=args.perturbation, images=args.images or None,
-                                                image_width=args.image_width, image_height=args.image_height,
-                                                progress=not args.no_progress)
-        if summaries[task]["interrupted"]:
-            break
-    return report_summaries(summaries, args, fmt=format_summary)
+    return "\n".join(lines + summary_notes(s))

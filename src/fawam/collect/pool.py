@@ -3,6 +3,11 @@
 Episode i of a task uses env seed `first_seed + i` and is stored as root/<task>/episode_<i>/.
 Indices already complete in the store are skipped, so a killed collection is resumed by running
 the same command again; complete episodes collected with other settings stop it (never mixed).
+A damaged episode (EpisodeStore.verify: edited meta.json, a file failing its checks, a directory
+without meta.json) is not complete: it is reported in the summary's `damaged` and left alone,
+or with `repair` removed and collected again. Before any episode runs, the task directory must
+take a file (`check_writable`): a root that is a file or read-only fails at once, not after
+simulating every episode.
 Workers are separate processes (spawn context), each with its own environment and renderer; the
 parent renders nothing and imports no simulator. A worker writes each episode atomically, so
 stopping the collection (Ctrl-C, SIGTERM, or SIGKILL of the parent, which takes its workers with
@@ -23,18 +28,24 @@ from __future__ import annotations
 
 import collections
 import ctypes
-import json
+import errno
 import multiprocessing as mp
 import os
 import queue
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 import traceback
 from pathlib import Path
 
-from fawam.data.store import EpisodeCorruptError, EpisodeExistsError, EpisodeStore, read_meta
+from fawam.data.store import EpisodeCorruptError, EpisodeExistsError, EpisodeStore, episode_index, read_meta
+
+
+class StoreNotWritableError(ValueError):
+    """The store cannot take episodes: its root or task directory is a file, read-only or not permitted."""
 
 
 # ---- worker side ---------------------------------------------------------------------------------
@@ -98,20 +109,50 @@ def _check_existing(store: EpisodeStore, job, done: set[int]) -> None:
                              f"use another root or matching settings")
 
 
+def check_writable(root, task: str) -> None:
+    """Raise StoreNotWritableError naming the path unless root/<task> is (or can be made) a
+    directory that takes a file. Permission bits alone do not decide (root ignores them, a
+    read-only mount does not show in them): a probe file is written there and removed."""
+    task_dir = Path(root) / task
+    for p in (task_dir, *task_dir.parents):      # the nearest part of the path that exists
+        if p.exists():
+            if not p.is_dir():
+                raise StoreNotWritableError(f"cannot collect into {task_dir}: {p} is not a directory")
+            break
+    try:
+        task_dir.mkdir(parents=True, exist_ok=True)
+        if not os.access(task_dir, os.W_OK | os.X_OK):
+            raise PermissionError(errno.EACCES, "not writable", str(task_dir))
+        fd, probe = tempfile.mkstemp(prefix=".probe-", dir=task_dir)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise StoreNotWritableError(f"cannot collect into {e.filename or task_dir}: {e.strerror or e}") from e
+
+
 def collect_episodes(job, episodes: int, workers: int, progress: bool = True, desc: str | None = None,
-                     fmt=None) -> dict:
-    """Collect episodes 0..episodes-1 of `job` under job.root, skipping complete ones. Returns (and
-    with `progress`, prints with `fmt`) a summary: collected, skipped, complete, successes,
-    failures by reason, errors, wall time, interrupted, and the job's own fields."""
+                     fmt=None, repair: bool = False) -> dict:
+    """Collect episodes 0..episodes-1 of `job` under job.root, skipping complete ones; `repair`
+    removes the damaged ones of that range and collects them again (`repaired`: those now
+    intact). Returns (and with
+    `progress`, prints with `fmt`) a summary: collected, skipped, complete, successes, failures
+    by reason, errors, damaged (left in the store), repaired, wall time, interrupted, and the
+    job's own fields."""
     if episodes < 0 or workers < 1 or job.first_seed < 0:
         raise ValueError(f"need episodes >= 0, workers >= 1, first_seed >= 0; got {episodes}, {workers}, "
                          f"{job.first_seed}")
     t_start = time.perf_counter()
     store = EpisodeStore(job.root)
     removed = store.clean_temp(job.task)
-    done = store.completed_indices(job.task) & set(range(episodes))
+    damaged = {episode_index(p): p for p, _ in store.verify(job.task) if episode_index(p) < episodes}
+    done = store.completed_indices(job.task) & set(range(episodes)) - set(damaged)
     _check_existing(store, job, done)
-    todo = [i for i in range(episodes) if i not in done]
+    todo = [i for i in range(episodes) if i not in done and (repair or i not in damaged)]
+    if todo:
+        check_writable(job.root, job.task)
+    to_repair = [i for i in todo if i in damaged]
+    for i in to_repair:
+        shutil.rmtree(damaged[i])
     records: list[dict] = []
     errors: dict[int, str] = {}
     exists: list[int] = []
@@ -120,25 +161,38 @@ def collect_episodes(job, episodes: int, workers: int, progress: bool = True, de
         interrupted = _run_workers(job, todo, min(workers, len(todo)), records, errors, exists, progress=progress,
                                    initial=len(done), total=episodes, desc=desc or job.task)
         store.clean_temp(job.task)  # what terminated workers left
-    # Outcomes over every complete episode of the requested range, old and new.
-    metas = list(_readable_metas(store, job.task, store.completed_indices(job.task) & set(range(episodes))).values())
+    # Outcomes over every complete, intact episode of the requested range, old and new.
+    bad = store.verify(job.task)
+    intact = store.completed_indices(job.task) & set(range(episodes)) - {episode_index(p) for p, _ in bad}
+    metas = list(_readable_metas(store, job.task, intact).values())
     fail = collections.Counter(m["failure_reason"] or "unknown" for m in metas if not m["success"])
     summary = {
         "task": job.task, "root": str(job.root), "requested": episodes, "collected": len(records),
         "skipped": len(done) + len(exists), "complete": len(metas), "missing": episodes - len(metas),
         "successes": sum(bool(m["success"]) for m in metas), "failures": dict(sorted(fail.items())),
         **job.summary_extra(metas),
-        "errors": {str(k): v for k, v in sorted(errors.items())}, "temp_dirs_removed": len(removed),
+        "errors": {str(k): v for k, v in sorted(errors.items())}, "damaged": [str(p) for p, _ in bad],
+        "repaired": [str(damaged[i]) for i in to_repair if i in intact], "temp_dirs_removed": len(removed),
         "interrupted": interrupted, "wall_s": round(time.perf_counter() - t_start, 2),
         "sim_s_mean": round(sum(r["sim_s"] for r in records) / len(records), 3) if records else None,
         "write_s_mean": round(sum(r["write_s"] for r in records) / len(records), 3) if records else None,
     }
-    bad = store.verify(job.task)
-    if bad:
-        summary["damaged"] = [str(p) for p, _ in bad]
     if progress and fmt is not None:
         print(fmt(summary), flush=True)
     return summary
+
+
+def summary_notes(s: dict) -> list[str]:
+    """The lines every collection's summary adds under its counts: errors, repaired and damaged episodes."""
+    lines = []
+    if s["errors"]:
+        lines.append(f"  errors in episodes {', '.join(s['errors'])} (not stored; rerun to retry)")
+    if s["repaired"]:
+        lines.append(f"  repaired (removed and collected again): {', '.join(s['repaired'])}")
+    if s["damaged"]:
+        lines.append(f"  damaged episodes, not counted as complete: {', '.join(s['damaged'])} "
+                     f"(rerun with --repair to collect those below --episodes again)")
+    return lines
 
 
 def _run_workers(job, todo: list[int], n: int, records: list, errors: dict, exists: list, progress: bool,
@@ -218,16 +272,3 @@ def _run_workers(job, todo: list[int], n: int, records: list, errors: dict, exis
         if in_main:
             signal.signal(signal.SIGTERM, old_term)
     return interrupted
-
-
-def report_summaries(summaries: dict, args, fmt) -> int:
-    """Print (if the progress bar did not) and save the per-task summaries; the exit status:
-    130 when interrupted, 1 when an episode failed with an error, else 0."""
-    if args.no_progress:  # with progress on, collect_episodes printed each summary already
-        for s in summaries.values():
-            print(fmt(s))
-    if args.json:
-        Path(args.json).write_text(json.dumps(summaries, indent=1))
-    if any(s["interrupted"] for s in summaries.values()):
-        return 130
-    return 1 if any(s["errors"] for s in summaries.values()) else 0
