@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fawam.collect import demos, interventions
-from fawam.collect.demos import DEFAULT_ROOT as DEMOS_ROOT
+from fawam.collect.demos import DEFAULT_ROOT as DEMOS_ROOT      # by name: the field `interventions` hides the module
 from fawam.collect.interventions import DEFAULT_ROOT as INTERVENTIONS_ROOT
 from fawam.presets import COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED, get_preset
 from fawam.sim.experts import EXPERT_MODES
@@ -34,6 +34,8 @@ def _help(text: str, **more) -> dict:
 
 @dataclass
 class CollectCommand:
+    """What every collection asks: which episodes, where, and how they are recorded."""
+
     preset: str | None = field(default=None, metadata=_help(
         "episodes per task and image size from presets.COLLECT_PRESETS (with --interventions: "
         "INTERVENTION_EPISODES), for every task unless --task", choices=tuple(COLLECT_PRESETS)))
@@ -56,6 +58,8 @@ class CollectCommand:
 
 @dataclass
 class InterventionOptions:
+    """What only `fawam collect --interventions` reads (its own group in --help)."""
+
     interventions: bool = field(default=False, metadata=_help(
         "collect intervention episodes: the policy runs, the simulated operator corrects it"))
     policy: str = field(default="scripted:noisy", metadata=_help(
