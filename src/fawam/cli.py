@@ -1,4 +1,4 @@
-"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, viz.
+"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, viz.
 
 Each subcommand's options are the fields of its config dataclass (`add_options`): a field
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
@@ -153,6 +153,19 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_eval(args) -> int:
+    from fawam.eval.config import EvalCommand
+    from fawam.eval.run import INFO_FILE, run_eval
+    from fawam.eval.stats import format_table
+
+    cmd = options(EvalCommand, args)
+    t0 = time.perf_counter()
+    info = run_eval(cmd)
+    print(format_table(info))
+    print(f"{cmd.out_dir / INFO_FILE} (wall {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
 def _cmd_viz(args) -> int:
     from fawam.data.store import load_episode
     from fawam.data.viz import plot_episode, render_episode_video
@@ -198,6 +211,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(s, StageConfig, seen, optional=True, title="stages 0-2 hyper-parameters (override the preset)")
     add_options(s, ResidualTrainConfig, seen, optional=True, title="stage 3 hyper-parameters (override the preset)")
     s.set_defaults(func=_cmd_train)
+
+    from fawam.eval import run as eval_run
+    from fawam.eval.config import EvalCommand
+
+    s = sub.add_parser("eval", help="closed-loop success rates of a policy (+ corrector) through the runtime, "
+                                    "on held-out evaluation seeds", description=eval_run.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, EvalCommand, set())
+    s.set_defaults(func=_cmd_eval)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")
     s.add_argument("episode", help="an episode directory of the store")

@@ -1,0 +1,80 @@
+"""What one `fawam eval` asks for (the CLI's options are these fields), and which of them define
+the episodes: a rerun into the same directory may change how many trials, which tasks, how many
+workers and videos, but not what an episode computes (`episode_config`)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fawam.suite import TASK_NAMES
+
+# Fields that change which episodes run or how, never what one episode computes.
+RESUMABLE_FIELDS = ("tasks", "trials", "workers", "videos", "out", "progress")
+
+
+def _help(text: str, **more) -> dict:
+    return {"help": text, **more}
+
+
+@dataclass(frozen=True)
+class EvalCommand:
+    policy: str | None = field(default=None, metadata=_help(
+        "the base policy: a FawamPolicy checkpoint directory or scripted:<mode> (required)"))
+    corrector: str | None = field(default=None, metadata=_help(
+        "a residual corrector checkpoint (stage 3) in the loop at 10 Hz (default: none)"))
+    tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
+        "evaluate these tasks only (default: all four)", choices=TASK_NAMES))
+    trials: int = field(default=20, metadata=_help("episodes per task, on seeds EVAL_FIRST_SEED + 0 .. trials - 1"))
+    perturbation: bool = field(default=False, metadata=_help("apply each task's mid-episode perturbation"))
+    tau: float = field(default=0.8, metadata=_help("gate threshold: the residual applies iff gate > tau"))
+    latency_aware: bool = field(default=False, metadata=_help(
+        "inference costs its measured wall time in simulated time (default: ideal, free inference)"))
+    workers: int = field(default=1, metadata=_help("parallel worker processes, one policy load each"))
+    videos: int = field(default=0, metadata=_help(
+        "an mp4 of each of the first N trials of every task (views, wrench vs prediction, gate)"))
+    out: str = field(default="outputs/eval", metadata=_help("output directory (eval_info.json, episodes/, videos/)"))
+    progress: bool = field(default=True, metadata=_help("progress bar"))
+
+    @property
+    def task_list(self) -> tuple[str, ...]:
+        return tuple(self.tasks) if self.tasks else TASK_NAMES
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out)
+
+    def validate(self) -> None:
+        if not self.policy:
+            raise ValueError("give --policy: a FawamPolicy checkpoint directory or scripted:<mode>")
+        if self.trials < 1 or self.workers < 1 or self.videos < 0:
+            raise ValueError(f"need trials >= 1, workers >= 1, videos >= 0; got {self.trials}, {self.workers}, "
+                             f"{self.videos}")
+        unknown = [t for t in self.task_list if t not in TASK_NAMES]
+        if unknown:
+            raise ValueError(f"unknown tasks {unknown}; valid: {list(TASK_NAMES)}")
+
+
+def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
+    """Everything an episode's outcome depends on besides its task and seed: the policy and the
+    corrector (their specs and module ids), the conditions, the runtime and safety configs."""
+    from fawam.runtime import SafetyConfig
+
+    return {"policy": cmd.policy, "corrector": cmd.corrector, "checkpoint_ids": checkpoint_ids,
+            "perturbation": cmd.perturbation, "runtime": runtime_config(cmd, video=False).to_dict(),
+            "safety": SafetyConfig().to_dict()}
+
+
+def config_id(config: dict) -> str:
+    """A short digest of an episode config: records made under another one are never mixed in."""
+    return hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def runtime_config(cmd: EvalCommand, video: bool):
+    """The loop's config: the paper's rates (RuntimeConfig's defaults), this run's gate threshold
+    and latency mode, and the per-tick trace where a video is drawn from it."""
+    from fawam.runtime import RuntimeConfig
+
+    return RuntimeConfig(tau=float(cmd.tau), latency_aware=bool(cmd.latency_aware), record_trace=video)

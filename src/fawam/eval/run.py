@@ -1,0 +1,232 @@
+"""`fawam eval`: the trials of every task, in parallel workers, resumable, and eval_info.json.
+
+    fawam eval --policy runs/small/action/final --corrector runs/small/residual/final --out runs/eval
+    fawam eval --policy scripted:privileged --trials 5 --workers 2 --out /tmp/eval_priv
+
+Trial i of a task runs on env seed EVAL_FIRST_SEED + i (>= 1,000,000: disjoint from the
+demonstrations' 0.. and the interventions' 500,000..). Each finished episode's record is written
+atomically to OUT/episodes/<task>/<seed>.json, so a killed evaluation keeps every finished episode
+and the same command resumes it; the first run writes OUT/config.json (the episode config:
+policy and corrector with their checkpoint ids, conditions, runtime and safety configs), and a
+run with another episode config is refused (use another OUT). More trials or other tasks may be
+added to an OUT. Episodes run in `workers` spawned processes, each loading the policy once; with
+one worker they run in this process. Videos (OUT/videos/<task>/<seed>.mp4) are drawn for the first
+`videos` trials of each task when those episodes run (a finished episode is not rerun for one).
+
+OUT/eval_info.json holds the command, the episode config and its id, the checkpoint ids, the
+seeds, provenance (git commit), the success table (per task and overall, 95% Wilson intervals)
+and every episode's record (fawam.eval.rollout.episode_record). It is a function of the records:
+a rerun that runs nothing writes the same file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import signal
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+
+from fawam.eval.config import EvalCommand, config_id, episode_config
+from fawam.files import to_jsonable, write_text_atomic
+from fawam.presets import EVAL_FIRST_SEED
+
+CONFIG_FILE = "config.json"
+INFO_FILE = "eval_info.json"
+
+
+def checkpoint_ids(cmd: EvalCommand) -> dict:
+    """The module ids (config.json "modules") of the policy and corrector checkpoints;
+    'scripted:<mode>' for a scripted policy, None for no corrector."""
+    from fawam.policies.load import parse_policy_spec
+
+    def ids(directory: str) -> dict:
+        from fawam.policies.checkpoint import read_config
+
+        return read_config(directory)["modules"]
+
+    kind, arg = parse_policy_spec(cmd.policy)
+    if kind == "checkpoint" and not Path(arg).is_dir():
+        raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
+    policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
+    if cmd.corrector and not Path(cmd.corrector).is_dir():
+        raise FileNotFoundError(f"corrector checkpoint {cmd.corrector} does not exist")
+    return {"policy": policy, "corrector": ids(cmd.corrector) if cmd.corrector else None}
+
+
+def episode_path(out: Path, task: str, seed: int) -> Path:
+    return out / "episodes" / task / f"{seed}.json"
+
+
+def video_path(out: Path, task: str, seed: int) -> Path:
+    return out / "videos" / task / f"{seed}.mp4"
+
+
+# ---- the output directory ------------------------------------------------------------------------
+
+def _differences(a, b, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b)) for d in _differences(a.get(k), b.get(k), f"{prefix}{k}.")]
+    return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} here, {b!r} asked"]
+
+
+def claim_out_dir(out: Path, config: dict) -> None:
+    """Write OUT/config.json, or check that the one there is this episode config."""
+    path = out / CONFIG_FILE
+    if path.is_file():
+        have = json.loads(path.read_text())
+        diff = _differences(have, to_jsonable(config))
+        if diff:
+            raise ValueError(f"{out} holds an evaluation with another config ({'; '.join(diff[:5])}); "
+                             f"use another --out or the same settings")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(to_jsonable(config), indent=1, sort_keys=True))
+
+
+def read_record(path: Path, cid: str) -> dict | None:
+    """A finished episode's record, or None if it is not there (or half-written by a crash of the
+    file system: an unreadable record is rerun). A record of another config stops the run."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if record.get("config_id") != cid:
+        raise ValueError(f"{path} was made with config {record.get('config_id')}, this run is {cid}; "
+                         "use another --out")
+    return record
+
+
+# ---- workers -----------------------------------------------------------------------------------
+
+class EpisodeRunner:
+    """Runs and writes episodes of any task, building each task's env and policy once."""
+
+    def __init__(self, cmd: EvalCommand, cid: str, commit: str | None):
+        self.cmd, self.cid, self.commit = cmd, cid, commit
+        self.runners: dict = {}
+
+    def run(self, task: str, trial: int) -> dict:
+        from fawam.eval.rollout import TaskRunner
+
+        seed = EVAL_FIRST_SEED + trial
+        draw = trial < self.cmd.videos
+        key = (task, draw)
+        if key not in self.runners:
+            self.runners[key] = TaskRunner(task, self.cmd, render=draw)
+        record, drawing = self.runners[key].run(seed, draw=draw)
+        record.update(trial=trial, video=None, config_id=self.cid, git_commit=self.commit)
+        out = self.cmd.out_dir
+        if drawing is not None:
+            from fawam.eval.video import write_rollout_video
+
+            outcome = (f"SUCCESS in {record['time_to_success_s']:.2f} s" if record["success"]
+                       else f"FAILED ({record['failure_reason']}) at {record['duration_s']:.2f} s")
+            title = f"{task} seed {seed} [{self.cmd.policy}]: {outcome}"
+            path = write_rollout_video(video_path(out, task, seed), drawing, title=title)
+            record["video"] = str(path.relative_to(out))
+        path = episode_path(out, task, seed)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(path, json.dumps(to_jsonable(record, nonfinite_as_null=True), indent=1))
+        return record
+
+    def close(self) -> None:
+        for r in self.runners.values():
+            r.close()
+        self.runners = {}
+
+
+_RUNNER: EpisodeRunner | None = None   # a worker process's runner
+
+
+def _init_worker(cmd: EvalCommand, cid: str, commit: str | None, threads: int) -> None:
+    global _RUNNER
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))   # before any torch import
+    _RUNNER = EpisodeRunner(cmd, cid, commit)
+
+
+def _run_in_worker(task: str, trial: int) -> dict:
+    return _RUNNER.run(task, trial)
+
+
+def _run_all(cmd: EvalCommand, cid: str, commit: str | None, todo: list[tuple[str, int]], on_done) -> None:
+    """Run every (task, trial) of `todo`; `on_done(record)` for each as it finishes. Errors in
+    episodes are collected and raised together once the others have run."""
+    errors = {}
+    n = min(cmd.workers, len(todo))
+    if n <= 1:
+        runner = EpisodeRunner(cmd, cid, commit)
+        try:
+            for task, trial in todo:
+                on_done(runner.run(task, trial))
+        finally:
+            runner.close()
+        return
+    threads = max(1, (os.cpu_count() or 1) // n)
+    with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                             initargs=(cmd, cid, commit, threads)) as pool:
+        futures = {pool.submit(_run_in_worker, task, trial): (task, trial) for task, trial in todo}
+        try:
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    if f.exception() is not None:
+                        errors[futures[f]] = f.exception()
+                    else:
+                        on_done(f.result())
+        except KeyboardInterrupt:
+            pool.shutdown(wait=True, cancel_futures=True)   # running episodes finish and are kept
+            raise
+    if errors:
+        listed = "; ".join(f"{t} trial {i}: {type(e).__name__}: {e}" for (t, i), e in sorted(errors.items()))
+        raise RuntimeError(f"{len(errors)} episodes failed with an error (not recorded; rerun to retry): {listed}")
+
+
+# ---- the evaluation ----------------------------------------------------------------------------
+
+def run_eval(cmd: EvalCommand) -> dict:
+    """Evaluate as `cmd` asks, skipping finished episodes; writes and returns eval_info.json."""
+    from tqdm import tqdm
+
+    from fawam.data.store import provenance
+    from fawam.eval.stats import success_table
+
+    cmd.validate()
+    ids = checkpoint_ids(cmd)
+    config = episode_config(cmd, ids)
+    cid = config_id(to_jsonable(config))
+    out = cmd.out_dir
+    claim_out_dir(out, config)
+    prov = provenance()
+    wanted = [(task, i) for task in cmd.task_list for i in range(cmd.trials)]
+    records = {}
+    for task, i in wanted:
+        r = read_record(episode_path(out, task, EVAL_FIRST_SEED + i), cid)
+        if r is not None:
+            records[task, i] = r
+    todo = [key for key in wanted if key not in records]
+    bar = tqdm(total=len(wanted), initial=len(records), desc="eval", unit="ep", disable=not cmd.progress,
+               dynamic_ncols=True)
+
+    def on_done(record: dict) -> None:
+        records[record["task"], record["trial"]] = record
+        bar.set_postfix(success=f"{sum(r['success'] for r in records.values())}/{len(records)}", refresh=False)
+        bar.update(1)
+
+    try:
+        if todo:
+            _run_all(cmd, cid, prov["git_commit"], todo, on_done)
+    finally:
+        bar.close()
+    episodes = [records[key] for key in wanted]
+    per_task, overall = success_table(episodes, cmd.task_list)
+    info = {"command": dataclasses.asdict(cmd), "config": config, "config_id": cid, "checkpoint_ids": ids,
+            "seeds": {"first": EVAL_FIRST_SEED, "per_task": cmd.trials}, "provenance": prov,
+            "tasks": per_task, "overall": overall, "episodes": episodes}
+    info = to_jsonable(info, nonfinite_as_null=True)
+    write_text_atomic(out / INFO_FILE, json.dumps(info, indent=1))
+    return info

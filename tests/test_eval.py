@@ -1,0 +1,131 @@
+"""`fawam eval`: closed-loop trials through the runtime on evaluation seeds, resumable, parallel,
+with a success table whose intervals are Wilson's."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fawam.cli import main
+from fawam.eval.config import EvalCommand
+from fawam.eval.rollout import TaskRunner
+from fawam.eval.run import run_eval
+from fawam.eval.stats import wilson_interval
+from fawam.eval.video import predicted_wrench
+from fawam.presets import EVAL_FIRST_SEED
+
+# The privileged expert as a 1 Hz chunk policy: Peel Cucumber succeeds in ~6 s of simulated
+# time, Pivot Box jams in ~2 s; neither renders, so an episode costs well under a second.
+TASKS = ("peel_cucumber", "pivot_box")
+TIMING = ("wall_s", "chunk_latency_s")   # wall-clock measurements: the only fields allowed to differ
+
+
+def _cmd(out, **kw) -> EvalCommand:
+    return EvalCommand(**{"policy": "scripted:privileged", "tasks": TASKS, "trials": 2, "out": str(out),
+                          "progress": False, **kw})
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    return out, run_eval(_cmd(out))
+
+
+def _outcomes(info) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in info["episodes"]]
+
+
+def test_wilson_interval_matches_known_values():
+    assert wilson_interval(0, 20) == pytest.approx((0.0, 0.1611), abs=5e-5)
+    assert wilson_interval(20, 20) == pytest.approx((0.8389, 1.0), abs=5e-5)
+    assert wilson_interval(10, 20) == pytest.approx((0.2993, 0.7007), abs=5e-5)
+    assert wilson_interval(1, 5) == pytest.approx((0.0362, 0.6245), abs=5e-5)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_eval_info_has_every_field_on_evaluation_seeds(evaluated):
+    out, info = evaluated
+    on_disk = json.loads((out / "eval_info.json").read_text())
+    assert on_disk == info
+    assert info["checkpoint_ids"] == {"policy": "scripted:privileged", "corrector": None}
+    assert info["config"]["runtime"]["tau"] == 0.8 and info["config"]["perturbation"] is False
+    assert len(info["provenance"]["git_commit"]) == 40
+    assert len(info["episodes"]) == 4
+    for r in info["episodes"]:
+        assert r["seed"] >= 1_000_000 and r["seed"] == EVAL_FIRST_SEED + r["trial"]
+        assert set(r["variation"]) and r["perturbation"] is None
+        for key in ("success", "failure_reason", "time_to_success_s", "peak_contact_force_n",
+                    "mean_contact_force_n", "safety_events", "gate_activations", "chunk_latency_s"):
+            assert key in r, key
+        assert (r["time_to_success_s"] is not None) == r["success"]
+        assert r["peak_contact_force_n"] >= r["mean_contact_force_n"] > 0.5   # both tasks touch
+        assert r["gate_activations"] == 0 and r["corrector_calls"] > 0       # no corrector: gate 0
+        assert r["chunk_latency_s"]["max"] >= r["chunk_latency_s"]["median"] > 0
+        assert (out / "episodes" / r["task"] / f"{r['seed']}.json").is_file()
+    peel = [r for r in info["episodes"] if r["task"] == "peel_cucumber"]
+    assert all(r["success"] and 1.0 < r["time_to_success_s"] < 60.0 for r in peel)
+    t = info["tasks"]["peel_cucumber"]
+    assert (t["successes"], t["episodes"]) == (2, 2)
+    assert t["wilson_95"] == pytest.approx(list(wilson_interval(2, 2)))
+    k = sum(r["success"] for r in info["episodes"])
+    assert info["overall"]["successes"] == k and info["overall"]["wilson_95"] == pytest.approx(
+        list(wilson_interval(k, 4)))
+
+
+def test_rerun_skips_finished_episodes_and_writes_the_same_file(evaluated, tmp_path, monkeypatch):
+    out, info = evaluated
+    before = (out / "eval_info.json").read_bytes()
+    ran = []
+    real_run = TaskRunner.run
+    monkeypatch.setattr(TaskRunner, "run", lambda self, seed, draw=False: ran.append((self.task, seed)) or
+                        real_run(self, seed, draw))
+    assert run_eval(_cmd(out)) == info
+    assert ran == [] and (out / "eval_info.json").read_bytes() == before
+    # One more trial per task: only the new episodes run, the old records are kept as they are.
+    more = run_eval(_cmd(out, trials=3))
+    assert sorted(ran) == [(t, EVAL_FIRST_SEED + 2) for t in TASKS]
+    assert [r for r in more["episodes"] if r["trial"] < 2] == info["episodes"]
+
+
+def test_another_config_in_the_same_directory_is_refused(evaluated):
+    out, _ = evaluated
+    for change in ({"tau": 0.5}, {"perturbation": True}, {"latency_aware": True}, {"policy": "scripted:noisy"}):
+        with pytest.raises(ValueError, match="another config"):
+            run_eval(_cmd(out, **change))
+
+
+def test_parallel_workers_give_the_records_of_one_worker(evaluated, tmp_path):
+    _, one = evaluated
+    two = run_eval(_cmd(tmp_path, workers=2))
+    assert _outcomes(two) == _outcomes(one)
+
+
+def test_video_of_the_first_episode(tmp_path):
+    import av
+
+    info = run_eval(_cmd(tmp_path, tasks=("pivot_box",), videos=1))
+    first, second = info["episodes"]
+    assert first["video"] == f"videos/pivot_box/{EVAL_FIRST_SEED}.mp4" and second["video"] is None
+    with av.open(str(tmp_path / first["video"])) as f:
+        frames = [x.to_ndarray(format="rgb24") for x in f.decode(video=0)]
+    assert abs(len(frames) - 30 * first["duration_s"]) <= 2       # one frame per 30 Hz observation
+    assert frames[0].shape[0] > 2 * 96 and frames[0].shape[1] >= 3 * 2 * 128   # three views over the plot
+    assert list((tmp_path / "videos" / "pivot_box").iterdir()) == [tmp_path / first["video"]]
+
+
+def test_predicted_wrench_is_the_active_chunks_row():
+    chunks = [(np.zeros((3, 6)), np.arange(18.0).reshape(3, 6)), (np.zeros((3, 6)), None)]
+    trace = {"t_s": np.arange(5) / 120, "chunk_id": np.array([-1, 0, 0, 0, 1]), "step": np.array([-1, 0, 2, 3, 0])}
+    w = predicted_wrench(trace, chunks)
+    assert np.isnan(w[0]).all() and np.isnan(w[3]).all() and np.isnan(w[4]).all()   # none, past the end, no prediction
+    assert w[1].tolist() == list(range(6)) and w[2].tolist() == list(range(12, 18))
+
+
+def test_cli_eval_prints_the_table_and_names_a_missing_policy(tmp_path, capsys):
+    assert main(["eval", "--policy", "scripted:privileged", "--tasks", "peel_cucumber", "--trials", "1",
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "peel_cucumber" in out and "1/1" in out and "overall" in out
+    assert main(["eval", "--tasks", "peel_cucumber", "--out", str(tmp_path / "x")]) == 2
+    assert "--policy" in capsys.readouterr().err
