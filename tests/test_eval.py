@@ -1,15 +1,17 @@
 """`fawam eval`: closed-loop trials through the runtime on evaluation seeds, resumable, parallel,
 with a success table whose intervals are Wilson's."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
+from test_policy import make_policy, save_policy
 
 from fawam.cli import main
 from fawam.eval.config import EvalCommand
 from fawam.eval.rollout import TaskRunner
-from fawam.eval.run import run_eval
+from fawam.eval.run import checkpoint_ids, run_eval
 from fawam.eval.stats import wilson_interval
 from fawam.eval.video import predicted_wrench
 from fawam.presets import EVAL_FIRST_SEED
@@ -93,6 +95,34 @@ def test_another_config_in_the_same_directory_is_refused(evaluated):
     for change in ({"tau": 0.5}, {"perturbation": True}, {"latency_aware": True}, {"policy": "scripted:noisy"}):
         with pytest.raises(ValueError, match="another config"):
             run_eval(_cmd(out, **change))
+
+
+def test_a_record_of_another_config_is_refused(tmp_path):
+    run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
+    path = tmp_path / "episodes" / "pivot_box" / f"{EVAL_FIRST_SEED}.json"
+    record = json.loads(path.read_text())
+    path.write_text(json.dumps({**record, "config_id": "0123456789abcdef"}))
+    with pytest.raises(ValueError, match="another --out"):
+        run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
+
+
+def test_a_checkpoint_policy_sees_images_of_its_size_and_is_named_by_its_module_ids(tmp_path):
+    policy = make_policy()
+    policy.preset = dataclasses.replace(policy.preset, image_hw=(64, 96),
+                                        video=dataclasses.replace(policy.preset.video, latent_hw=(8, 12)))
+    path = save_policy(policy, tmp_path / "ckpt")
+    cmd = EvalCommand(policy=str(path), out=str(tmp_path / "eval"))
+    runner = TaskRunner("erase_whiteboard", cmd, render=False)
+    runner.robot.reset(seed=EVAL_FIRST_SEED)
+    assert {c: img.shape for c, img in runner.robot.observe()["images"].items()} == \
+        {c: (64, 96, 3) for c in ("wrist", "front", "top")}
+    runner.close()
+    modules = json.loads((path / "config.json").read_text())["modules"]
+    assert checkpoint_ids(cmd) == {"policy": modules, "corrector": None}
+    scripted = TaskRunner("erase_whiteboard", _cmd(tmp_path), render=False)   # reads no image: none rendered
+    scripted.robot.reset(seed=EVAL_FIRST_SEED)
+    assert "images" not in scripted.robot.observe()
+    scripted.close()
 
 
 def test_parallel_workers_give_the_records_of_one_worker(evaluated, tmp_path):
