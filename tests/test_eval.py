@@ -125,6 +125,21 @@ def test_a_checkpoint_policy_sees_images_of_its_size_and_is_named_by_its_module_
     scripted.close()
 
 
+def test_an_episode_that_raises_is_reported_and_the_others_are_kept(tmp_path, monkeypatch):
+    real_run = TaskRunner.run
+
+    def run(self, seed, draw=False):
+        if seed == EVAL_FIRST_SEED:
+            raise RuntimeError("simulated crash")
+        return real_run(self, seed, draw)
+
+    monkeypatch.setattr(TaskRunner, "run", run)
+    with pytest.raises(RuntimeError, match="1 episodes failed.*pivot_box trial 0.*simulated crash"):
+        run_eval(_cmd(tmp_path, tasks=("pivot_box",)))
+    assert sorted(p.name for p in (tmp_path / "episodes" / "pivot_box").iterdir()) == [f"{EVAL_FIRST_SEED + 1}.json"]
+    assert not (tmp_path / "eval_info.json").exists()       # no table over a partial set
+
+
 def test_parallel_workers_give_the_records_of_one_worker(evaluated, tmp_path):
     _, one = evaluated
     two = run_eval(_cmd(tmp_path, workers=2))

@@ -160,27 +160,30 @@ def _run_all(cmd: EvalCommand, cid: str, commit: str | None, todo: list[tuple[st
     if n <= 1:
         runner = EpisodeRunner(cmd, cid, commit)
         try:
-            for task, trial in todo:
-                on_done(runner.run(task, trial))
+            for key in todo:
+                try:
+                    on_done(runner.run(*key))
+                except Exception as e:  # noqa: BLE001 - one bad episode must not stop the others
+                    errors[key] = e
         finally:
             runner.close()
-        return
-    threads = max(1, (os.cpu_count() or 1) // n)
-    with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                             initargs=(cmd, cid, commit, threads)) as pool:
-        futures = {pool.submit(_run_in_worker, task, trial): (task, trial) for task, trial in todo}
-        try:
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    if f.exception() is not None:
-                        errors[futures[f]] = f.exception()
-                    else:
-                        on_done(f.result())
-        except KeyboardInterrupt:
-            pool.shutdown(wait=True, cancel_futures=True)   # running episodes finish and are kept
-            raise
+    else:
+        threads = max(1, (os.cpu_count() or 1) // n)
+        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(cmd, cid, commit, threads)) as pool:
+            futures = {pool.submit(_run_in_worker, *key): key for key in todo}
+            try:
+                pending = set(futures)
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in finished:
+                        if f.exception() is not None:
+                            errors[futures[f]] = f.exception()
+                        else:
+                            on_done(f.result())
+            except KeyboardInterrupt:
+                pool.shutdown(wait=True, cancel_futures=True)   # running episodes finish and are kept
+                raise
     if errors:
         listed = "; ".join(f"{t} trial {i}: {type(e).__name__}: {e}" for (t, i), e in sorted(errors.items()))
         raise RuntimeError(f"{len(errors)} episodes failed with an error (not recorded; rerun to retry): {listed}")
