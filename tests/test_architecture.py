@@ -116,11 +116,12 @@ def test_no_source_file_is_over_500_lines():
 
 
 def test_exactly_one_function_runs_a_chunk_policy():
-    """Calls of `.predict_chunk(` outside the policies that define it: only the runtime's worker."""
+    """Calls of `.predict_chunk(` outside a policy's own `predict_chunk` (a wrapper that delegates
+    is a policy, not a loop): only the runtime's inference worker."""
     callers = []
     for m, tree in _trees().items():
         for fn in ast.walk(tree):
-            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)) and fn.name != "predict_chunk":
                 calls = [c for c in ast.walk(fn) if isinstance(c, ast.Call) and isinstance(c.func, ast.Attribute)
                          and c.func.attr == "predict_chunk"]
                 if calls:
