@@ -7,8 +7,10 @@ corrector, the safety layer and a robot.
     hook.py       the command hook (an operator between the policy and the safety layer)
     safety.py     bounds, motion limits, wrench limit with back-off, holds, residual cap
     events.py     the JSON-lines event log
-    config.py     RuntimeConfig: rates, gate threshold, latency mode
+    config.py     RuntimeConfig: rates, gate threshold, latency mode, chunk deadline
+    timing.py     when a chunk in flight arrives or misses its deadline, in the three time modes
     loop.py       ControlLoop: 120 Hz wrench, 30 Hz frames, 10..120 Hz corrector, a chunk per second
+    summary.py    the rollout's summary.json
 """
 
 from fawam.runtime.config import RuntimeConfig
@@ -16,10 +18,10 @@ from fawam.runtime.corrector import Corrector, NullCorrector
 from fawam.runtime.events import EventLog, read_events
 from fawam.runtime.hook import CommandHook, StepView
 from fawam.runtime.loop import ControlLoop, Rollout
-from fawam.runtime.policy import ChunkPolicy, ConstantPolicy, ReplayPolicy
+from fawam.runtime.policy import ChunkPolicy, ConstantPolicy, PolicyHungError, ReplayPolicy
 from fawam.runtime.robot import Robot, WrenchSample
 from fawam.runtime.safety import SafetyConfig, SafetyLayer
 
 __all__ = ["ChunkPolicy", "CommandHook", "ConstantPolicy", "ControlLoop", "Corrector", "EventLog", "NullCorrector",
-           "ReplayPolicy", "Robot", "Rollout", "RuntimeConfig", "SafetyConfig", "SafetyLayer", "StepView",
-           "WrenchSample", "read_events"]
+           "PolicyHungError", "ReplayPolicy", "Robot", "Rollout", "RuntimeConfig", "SafetyConfig", "SafetyLayer",
+           "StepView", "WrenchSample", "read_events"]

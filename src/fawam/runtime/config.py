@@ -1,11 +1,24 @@
-"""The runtime's rates and modes (SPEC 6): what a rollout of `fawam.runtime.ControlLoop` runs at,
-saved with every rollout's event log and summary."""
+"""The runtime's rates, modes and deadlines (SPEC 6): what a rollout of `fawam.runtime.ControlLoop`
+runs at, saved with every rollout's event log and summary.
+
+Chunk deadline. A chunk not in `deadline_s` after its request is missing (fawam.runtime.timing):
+the robot holds as for any missing chunk, the miss is logged, and the result, should it come
+later, is discarded. The default is the later of the next request (`period_s`) and the end of the
+chunk's own actions (`chunk_len / action_hz`), plus half a second of grace for a loaded machine:
+1.5 s at the default 1 Hz, 30-action chunks. It is counted on the loop clock (robot seconds;
+simulated seconds in latency-aware mode, which charges inference to them). In the ideal simulated
+mode inference is free in simulated time, so the deadline is wall time there: `ideal_deadline_s`,
+60 s by default, far above any legitimate chunk on a CPU yet a bound on a hung model.
+`max_missed_deadlines` missed deadlines in a row end the rollout with the error "policy_hung".
+"""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+
+DEADLINE_GRACE_S = 0.5     # the default deadline's margin over the chunk period / horizon
 
 
 @dataclass(frozen=True)
@@ -19,10 +32,20 @@ class RuntimeConfig:
     latency_aware: bool = False         # simulated robots: inference costs its measured wall time
     wrench_window: int = 60             # H_f: filtered samples handed to the corrector (0.5 s)
     record_trace: bool = False          # keep per-tick arrays (tests, plots); the event log is always kept
+    chunk_deadline_s: float | None = None  # loop seconds from a request; None = max(period, horizon) + 0.5 s
+    ideal_deadline_s: float = 60.0      # wall seconds, the ideal simulated mode's deadline
+    max_missed_deadlines: int = 3       # consecutive missed deadlines that end the rollout ("policy_hung")
 
     @property
     def period_s(self) -> float:
         return self.chunk_period_s if self.chunk_period_s is not None else self.chunk_len / self.action_hz
+
+    @property
+    def deadline_s(self) -> float:
+        """Loop seconds from a chunk's request after which it is missing (see the module doc)."""
+        if self.chunk_deadline_s is not None:
+            return self.chunk_deadline_s
+        return max(self.period_s, self.chunk_len / self.action_hz) + DEADLINE_GRACE_S
 
     def ticks(self, wrench_hz: float) -> dict[str, int]:
         """Ticks per observation / action / corrector call / chunk request; raises if not whole."""
@@ -50,6 +73,13 @@ class RuntimeConfig:
             raise ValueError(f"RuntimeConfig.chunk_period_s must be positive, got {self.chunk_period_s}")
         if not np.isfinite(self.tau):
             raise ValueError(f"RuntimeConfig.tau must be finite, got {self.tau}")
+        for name, v in (("chunk_deadline_s", self.deadline_s), ("ideal_deadline_s", self.ideal_deadline_s)):
+            if not (v is not None and np.isfinite(v) and v > 0):
+                raise ValueError(f"RuntimeConfig.{name} must be a positive number of seconds, got {v}")
+        if isinstance(self.max_missed_deadlines, bool) or not isinstance(self.max_missed_deadlines, int) \
+                or self.max_missed_deadlines < 1:
+            raise ValueError(f"RuntimeConfig.max_missed_deadlines must be an int >= 1, "
+                             f"got {self.max_missed_deadlines!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)

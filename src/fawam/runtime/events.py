@@ -6,7 +6,10 @@ rollout started, monotonic). Kinds written by the loop:
 
     rollout_start   configs, seed, robot description
     chunk_request   id, obs time
-    chunk_arrival   id, measured inference time, splice index, or the reason it was rejected
+    chunk_arrival   id, measured inference time, splice index, or the reason it was rejected / late
+    chunk_deadline  a chunk not in by its deadline: id, misses of the request and in a row, response
+    chunk_deferred  a request due while the previous one is still in flight
+    chunk_discarded / chunk_abandoned   a request in flight at the end, dropped / left running
     corrector       chunk id, step, gate, kappa, residual norms, call time
     safety          reason (wrench_limit, wrench_nonfinite, wrench_stale, ...), response, details
     safety_clear    a hold that ended, and how many ticks it lasted

@@ -26,15 +26,14 @@ since its observation, so actions meant for instants that have passed are skippe
 arrives the previous chunk keeps executing; past the previous chunk's end (or before the first
 chunk, or after a rejected one) the safety layer holds the last command ("no_chunk").
 
-Time of inference, three modes:
-  * realtime robot (`robot.realtime`): wall-clock; a chunk applies at the first tick after it is ready.
-  * simulated, `latency_aware=False`: inference is free in simulated time; the loop waits for the
-    chunk and applies it in the tick it was requested (step 0).
-  * simulated, `latency_aware=True`: simulated time advances by the measured inference time L
-    before the chunk applies. The sim keeps ticking while the worker runs (executing the previous
-    chunk or holding), but never runs more simulated than wall seconds ahead of the request while
-    L is still unknown, so the chunk applies exactly at the first tick k with
-    (k - k_request) / 120 >= L, spliced at step (k - k_obs) // 4.
+Time of inference has three modes (realtime robot, ideal and latency-aware simulation), and a
+chunk not in by its deadline is missing: fawam.runtime.timing. A missed deadline is logged
+("chunk_deadline"), the robot holds as for any missing chunk, the late result is discarded and
+the next request goes out when the call returns; `max_missed_deadlines` in a row end the rollout
+with summary["error"] = {"reason": "policy_hung", ...}, the robot held. The loop never waits on
+the policy past a deadline: not during the rollout, not at its end, not in `close()`; a call
+still running then is left on its thread (ChunkWorker) and the next `run()` refuses to start
+(PolicyHungError) unless it returns within one more deadline.
 """
 
 from __future__ import annotations
@@ -53,8 +52,10 @@ from fawam.runtime.config import RuntimeConfig
 from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires
 from fawam.runtime.events import EventLog
 from fawam.runtime.hook import StepView
-from fawam.runtime.policy import ChunkWorker, reset_policy
+from fawam.runtime.policy import ChunkWorker, PolicyHungError, reset_policy
 from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
+from fawam.runtime.summary import rollout_summary
+from fawam.runtime.timing import ChunkTiming
 
 TRACE_KEYS = ("t_s", "base", "executed", "command", "corrected", "hooked", "chunk_id", "step", "sample_t_s",
               "wrench_filtered", "proprio")
@@ -111,8 +112,10 @@ class ControlLoop:
         self.tick_of = self.config.ticks(self.hz)
         self.safety_config.validate()
         self.worker = ChunkWorker(policy)
+        self.timing = ChunkTiming(self.config, bool(robot.realtime))
 
     def close(self) -> None:
+        """Returns at once, even with the policy hung inside a call (see ChunkWorker)."""
         self.worker.close()
 
     def __enter__(self):
@@ -125,6 +128,7 @@ class ControlLoop:
     def run(self, seed: int | None = None, options: dict | None = None, duration_s: float | None = None,
             log_dir: str | Path | None = None, meta: dict | None = None) -> Rollout:
         cfg, robot = self.config, self.robot
+        self._take_leftover()
         log_dir = Path(log_dir) if log_dir is not None else None
         self.log = EventLog(log_dir / "events.jsonl" if log_dir is not None else None)
         self.safety = SafetyLayer(self.safety_config, robot.workspace_lo, robot.workspace_hi, emit=self._emit)
@@ -150,7 +154,7 @@ class ControlLoop:
                 self._tick()
                 status = dict(robot.status())
                 self.k += 1
-                if status.get("done"):
+                if status.get("done") or self.error is not None:
                     break
         except Exception as e:
             self.log.emit("error", self._now(), error=f"{type(e).__name__}: {e}")
@@ -158,7 +162,7 @@ class ControlLoop:
             self._drain()
             raise
         self._drain()
-        summary = self._summary(seed, status, meta)
+        summary = rollout_summary(self, seed, status, meta)
         self.log.emit("rollout_end", self._now(), status=status, summary=summary)
         self.log.close()
         if log_dir is not None:
@@ -179,16 +183,21 @@ class ControlLoop:
         self.next_request_tick = 0
         self.request_tick = -1
         self.request_obs_tick = -1
+        self.request_time_s = self.request_obs_time_s = 0.0
+        self.request_misses = self.missed_in_a_row = 0   # deadlines missed by the call in flight / in a row
+        self.error: dict | None = None                   # what ended the rollout early, if anything
+        self.abandoned: int | None = None                # a request left running at the end
         self.n_requests = 0
         self.chunk_starts: list[dict] = []
         self.inference_s: list[float] = []
         self.counts = {"wrench_samples": 0, "observations": 0, "observe_errors": 0, "chunks_applied": 0,
-                       "chunks_rejected": 0, "chunks_discarded": 0, "requests_deferred": 0, "corrector_calls": 0,
+                       "chunks_rejected": 0, "chunks_late": 0, "chunks_discarded": 0,
+                       "deadlines_missed": 0, "requests_deferred": 0, "corrector_calls": 0,
                        "corrector_skipped": 0, "corrector_errors": 0, "gate_activations": 0, "ticks_with_residual": 0,
                        "hook_calls": 0, "hook_replaced": 0}
         self._trace = {k: [] for k in TRACE_KEYS}
         self._now_k, self._now_s = -1, 0.0
-        self._wall_start = time.perf_counter()
+        self.wall_start = time.perf_counter()
 
     def _now(self) -> float:
         """The loop clock, fixed for the tick: simulated seconds (tick / rate) or, on a realtime
@@ -320,6 +329,7 @@ class ControlLoop:
         self.n_requests += 1
         self.request_tick, self.request_obs_tick = self.k, self.obs_tick
         self.request_time_s, self.request_obs_time_s = self._now(), self.obs_time_s
+        self.request_misses = 0
         self.worker.submit(rid, _snapshot(self.obs))
         period = self.tick_of["chunk"]
         while self.next_request_tick <= self.k:
@@ -327,22 +337,39 @@ class ControlLoop:
         self._emit("chunk_request", id=rid, obs_t_s=self.obs_time_s)
 
     def _resolve(self) -> None:
+        """Take the chunk in flight if it has arrived (on the mode's clock), or count a missed deadline."""
         w = self.worker
-        if self.robot.realtime:
-            if not w.done():
-                return
-        elif not self.config.latency_aware:
-            w.wait(None)
-        else:
-            dt_sim = (self.k - self.request_tick) / self.hz
-            while not w.done():
-                elapsed = w.elapsed_s()
-                if elapsed > dt_sim:
-                    return            # L > elapsed > dt_sim: not arrived yet in simulated time
-                w.wait(dt_sim - elapsed + 1e-4)
-            if w.peek().inference_s > dt_sim:
-                return
-        self._arrive(w.take())
+        due = self.k == self.request_tick or self.k >= self.next_request_tick
+        since = self._now() - self.request_time_s if self.robot.realtime else (self.k - self.request_tick) / self.hz
+        verdict = self.timing.poll(w, since, due, self.request_misses)
+        if verdict == "missed":
+            self._miss()
+        elif verdict == "arrived" and self.request_misses:
+            self._late(w.take())
+        elif verdict == "arrived":
+            self.missed_in_a_row = 0
+            self._arrive(w.take())
+
+    def _miss(self) -> None:
+        self.request_misses += 1
+        self.missed_in_a_row += 1
+        self.counts["deadlines_missed"] += 1
+        n, deadline_s, rid = self.missed_in_a_row, self.timing.deadline_s, self.worker.request_id
+        ends = n >= self.config.max_missed_deadlines
+        self._emit("chunk_deadline", id=rid, missed=self.request_misses, in_a_row=n, deadline_s=deadline_s,
+                   clock=self.timing.clock, wall_s=self.worker.elapsed_s(), response="end_rollout" if ends else "hold")
+        if ends:
+            self.error = {"reason": "policy_hung", "missed_deadlines": n, "deadline_s": deadline_s,
+                          "message": f"no chunk within the {deadline_s:g} s deadline ({self.timing.clock} clock) "
+                                     f"{n} times in a row; request {rid} still running after "
+                                     f"{self.worker.elapsed_s():.3g} s wall; the robot was held"}
+
+    def _late(self, res) -> None:
+        self.inference_s.append(res.inference_s)
+        self.counts["chunks_late"] += 1
+        self._emit("chunk_arrival", status="late", id=res.request_id, inference_s=res.inference_s,
+                   reason=f"ready after {res.inference_s:.3g} s wall, past its deadline",
+                   request_t_s=self.request_time_s, obs_t_s=self.request_obs_time_s)
 
     def _arrive(self, res) -> None:
         self.inference_s.append(res.inference_s)
@@ -436,35 +463,27 @@ class ControlLoop:
 
     # ---- end -------------------------------------------------------------------------------------
     def _drain(self) -> None:
-        """A request still in flight at the end: wait for it (the policy is reused) and drop it."""
-        if self.worker.pending:
-            res = self.worker.take()
+        """A request still in flight at the end: wait for it (the policy is reused), until its
+        deadline at most, and drop it; one still running then is abandoned to its thread."""
+        w = self.worker
+        if not w.pending:
+            return
+        if w.wait(self.timing.drain_wait_s(w, self.request_misses)):
+            res = w.take()
             self.counts["chunks_discarded"] += 1
             self._emit("chunk_discarded", id=res.request_id, inference_s=res.inference_s)
+            return
+        if not self.request_misses:
+            self._miss()
+        self.abandoned = w.request_id
+        self._emit("chunk_abandoned", id=w.request_id, wall_s=w.elapsed_s())
 
-    def _summary(self, seed, status, meta) -> dict:
-        wall = time.perf_counter() - self._wall_start
-        sim = self.k / self.hz
-        inf = np.array(self.inference_s) if self.inference_s else np.zeros(0)
-        c = self.counts
-        return {
-            "seed": seed, "ticks": self.k, "sim_time_s": sim, "wall_time_s": wall,
-            "sim_per_wall": sim / wall if wall > 0 else None,
-            "wrench_samples": c["wrench_samples"], "observations": c["observations"],
-            "observe_errors": c["observe_errors"],
-            "chunks": {"requested": self.n_requests, "applied": c["chunks_applied"], "rejected": c["chunks_rejected"],
-                       "discarded": c["chunks_discarded"], "deferred_requests": c["requests_deferred"],
-                       "starts": self.chunk_starts,
-                       "inference_s": {"mean": float(inf.mean()) if len(inf) else None,
-                                       "median": float(np.median(inf)) if len(inf) else None,
-                                       "max": float(inf.max()) if len(inf) else None}},
-            "corrector": {"type": type(self.corrector).__name__, "hz": self.config.corrector_hz,
-                          "calls": c["corrector_calls"], "skipped": c["corrector_skipped"],
-                          "errors": c["corrector_errors"], "gate_activations": c["gate_activations"],
-                          "ticks_with_residual": c["ticks_with_residual"], "tau": self.config.tau},
-            "hook": {"type": type(self.hook).__name__ if self.hook is not None else None,
-                     "calls": c["hook_calls"], "replaced": c["hook_replaced"]},
-            "safety": {r: v for r, v in self.safety.counts.items() if v["onsets"] or v["ticks"]},
-            "status": status, "latency_aware": self.config.latency_aware,
-            "config": self.config.to_dict(), "safety_config": self.safety_config.to_dict(), "meta": meta,
-        }
+    def _take_leftover(self) -> None:
+        """A call abandoned by an earlier rollout must return (within one more deadline) before
+        the policy is reset and called again."""
+        w = self.worker
+        if w.pending and not w.wait(self.timing.deadline_s):
+            raise PolicyHungError(f"the policy is still inside predict_chunk (request {w.request_id} of an earlier "
+                                  f"rollout, {w.elapsed_s():.3g} s); it cannot be reset or called until it returns")
+        if w.pending:
+            w.take()

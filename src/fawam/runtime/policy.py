@@ -6,16 +6,20 @@
 
 `FawamPolicy` (fawam.policies) fits as is. `ChunkWorker` runs one request at a time on a worker
 thread, so the loop keeps commanding while a chunk is inferred; it measures each inference as
-the wall time from submission to the result being ready (queueing included: what the robot waits).
+the wall time from submission to the result being ready (queueing included: what the robot waits),
+and never blocks on a policy that does not return (the loop's chunk deadline decides when a
+chunk is missing: fawam.runtime.timing).
 `ConstantPolicy` and `ReplayPolicy` are trivial policies for tests, benchmarks and baselines.
 """
 
 from __future__ import annotations
 
 import inspect
+import queue
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+import weakref
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -49,13 +53,46 @@ class ChunkResult:
     inference_s: float           # wall seconds from submission to the result being ready
 
 
+def _serve(requests: queue.SimpleQueue, policy) -> None:
+    while (item := requests.get()) is not None:
+        future, request_id, obs, t_submit = item
+        future.set_result(_call(policy, request_id, obs, t_submit))
+
+
+def _call(policy, request_id: int, obs, t_submit: float) -> ChunkResult:
+    actions = wrenches = error = None
+    try:
+        out = policy.predict_chunk(obs)
+        try:
+            actions, wrenches = out
+        except (TypeError, ValueError):
+            error = f"predict_chunk must return (actions, wrenches), got {type(out).__name__}"
+    except Exception as e:  # noqa: BLE001 - any policy failure is a missing chunk, not a crash
+        error = f"{type(e).__name__}: {e}"
+    return ChunkResult(request_id, actions, wrenches, error, time.perf_counter() - t_submit)
+
+
+class PolicyHungError(RuntimeError):
+    """The policy is still inside a predict_chunk call that missed its deadline."""
+
+
 class ChunkWorker:
-    """One in-flight `predict_chunk` call on a worker thread."""
+    """One in-flight `predict_chunk` call on a daemon worker thread.
+
+    Nothing here waits on the policy without a bound: `wait` takes a timeout and `close` returns
+    at once. A call that never returns cannot be stopped, though: Python cannot kill a thread.
+    It stays blocked inside the policy, keeping whatever the call holds (memory, a GPU stream),
+    until predict_chunk returns; being a daemon it does not keep the process from exiting. The
+    policy is mid-call meanwhile, so `submit` refuses a second request until the first is taken.
+    A model that hangs inside native code *holding the GIL* stalls every thread, the control
+    loop's included; only running the policy in a separate process guards against that.
+    """
 
     def __init__(self, policy):
         self.policy = policy
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fawam-chunk")
-        self._future = None
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread: threading.Thread | None = None
+        self._future: Future | None = None
         self._t_submit = 0.0
         self.request_id = -1
 
@@ -66,21 +103,15 @@ class ChunkWorker:
     def submit(self, request_id: int, obs) -> None:
         if self._future is not None:
             raise RuntimeError("ChunkWorker: a request is already in flight")
+        if self._thread is None:  # the thread holds the queue and the policy, not the worker
+            self._thread = threading.Thread(target=_serve, args=(self._requests, self.policy), name="fawam-chunk",
+                                            daemon=True)
+            self._thread.start()
+            weakref.finalize(self, self._requests.put, None)   # a worker never closed still ends its thread
         self.request_id = request_id
         self._t_submit = time.perf_counter()
-        self._future = self._pool.submit(self._run, request_id, obs, self._t_submit)
-
-    def _run(self, request_id: int, obs, t_submit: float) -> ChunkResult:
-        actions = wrenches = error = None
-        try:
-            out = self.policy.predict_chunk(obs)
-            try:
-                actions, wrenches = out
-            except (TypeError, ValueError):
-                error = f"predict_chunk must return (actions, wrenches), got {type(out).__name__}"
-        except Exception as e:  # noqa: BLE001 - any policy failure is a missing chunk, not a crash
-            error = f"{type(e).__name__}: {e}"
-        return ChunkResult(request_id, actions, wrenches, error, time.perf_counter() - t_submit)
+        self._future = Future()
+        self._requests.put((self._future, request_id, obs, self._t_submit))
 
     def elapsed_s(self) -> float:
         return time.perf_counter() - self._t_submit
@@ -88,25 +119,32 @@ class ChunkWorker:
     def done(self) -> bool:
         return self._future is not None and self._future.done()
 
-    def wait(self, timeout_s: float | None = None) -> bool:
+    def wait(self, timeout_s: float) -> bool:
+        """Wait at most `timeout_s` for the call in flight; whether it is done."""
         if self._future is None:
             return False
         try:
-            self._future.result(timeout=timeout_s)
+            self._future.result(timeout=max(0.0, timeout_s))
         except TimeoutError:
             return False
         return True
 
     def peek(self) -> ChunkResult:
-        return self._future.result()
+        return self._future.result(timeout=0)
 
     def take(self) -> ChunkResult:
-        res = self._future.result()
+        res = self._future.result(timeout=0)
         self._future = None
         return res
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True)
+        """Let the thread end; at once if it is idle, after its call returns if one is in flight."""
+        if self._thread is None:
+            return
+        self._requests.put(None)
+        if not self.pending or self.done():
+            self._thread.join(timeout=1.0)
+        self._thread, self._requests = None, queue.SimpleQueue()   # a later submit starts afresh
 
 
 class ConstantPolicy:
