@@ -1,4 +1,4 @@
-"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, viz.
+"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, serve, viz.
 
 Each subcommand's options are the fields of its config dataclass (`add_options`): a field
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
@@ -171,6 +171,12 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_serve(args) -> int:
+    from fawam.serving.command import ServeCommand, run
+
+    return run(options(ServeCommand, args))
+
+
 def _cmd_viz(args) -> int:
     from fawam.data.store import load_episode
     from fawam.data.viz import plot_episode, render_episode_video
@@ -227,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_options(s, EvalCommand, set())
     s.set_defaults(func=_cmd_eval)
+
+    from fawam.serving import command as serve_command
+
+    s = sub.add_parser("serve", help="serve a policy over a websocket (openpi's protocol) to robot-side clients",
+                       description=serve_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, serve_command.ServeCommand, set())
+    s.set_defaults(func=_cmd_serve)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")
     s.add_argument("episode", help="an episode directory of the store")

@@ -23,6 +23,9 @@ def _help(text: str, **more) -> dict:
 class EvalCommand:
     policy: str | None = field(default=None, metadata=_help(
         "the base policy: a FawamPolicy checkpoint directory or scripted:<mode> (required)"))
+    remote: str | None = field(default=None, metadata=_help(
+        "ws://host:port of a policy server (fawam serve) to ask for the chunks instead of --policy; the "
+        "corrector and the safety layer still run here"))
     corrector: str | None = field(default=None, metadata=_help(
         "a residual corrector checkpoint (stage 3) in the loop at 10 Hz (default: none)"))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
@@ -47,8 +50,11 @@ class EvalCommand:
         return Path(self.out)
 
     def validate(self) -> None:
-        if not self.policy:
-            raise ValueError("give --policy: a FawamPolicy checkpoint directory or scripted:<mode>")
+        if bool(self.policy) == bool(self.remote):
+            raise ValueError("give --policy (a FawamPolicy checkpoint directory or scripted:<mode>) or --remote "
+                             "(ws://host:port of a policy server), one of them")
+        if self.remote and not self.remote.startswith(("ws://", "wss://")):
+            raise ValueError(f"--remote must be ws://host:port or wss://host:port, got {self.remote!r}")
         if self.trials < 1 or self.workers < 1 or self.videos < 0:
             raise ValueError(f"need trials >= 1, workers >= 1, videos >= 0; got {self.trials}, {self.workers}, "
                              f"{self.videos}")
@@ -58,13 +64,17 @@ class EvalCommand:
 
 
 def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
-    """Everything an episode's outcome depends on besides its task and seed: the policy and the
-    corrector (their specs and module ids), the conditions, the runtime and safety configs."""
+    """Everything an episode's outcome depends on besides its task and seed: the policy (or the
+    server) and the corrector (their specs and module ids), the conditions, the runtime and safety
+    configs."""
     from fawam.runtime import SafetyConfig
 
-    return {"policy": cmd.policy, "corrector": cmd.corrector, "checkpoint_ids": checkpoint_ids,
-            "perturbation": cmd.perturbation, "runtime": runtime_config(cmd, video=False).to_dict(),
-            "safety": SafetyConfig().to_dict()}
+    config = {"policy": cmd.policy, "corrector": cmd.corrector, "checkpoint_ids": checkpoint_ids,
+              "perturbation": cmd.perturbation, "runtime": runtime_config(cmd, video=False).to_dict(),
+              "safety": SafetyConfig().to_dict()}
+    if cmd.remote:               # only then: the ids of in-process evaluations stay what they were
+        config["remote"] = cmd.remote
+    return config
 
 
 def config_id(config: dict) -> str:

@@ -5,7 +5,8 @@
 
 Every episode runs through `fawam.runtime.ControlLoop` exactly as in deployment: 120 Hz commands
 through the default safety layer, the corrector at 10 Hz, one chunk per second, ideal or
-latency-aware inference time. The env renders at the checkpoint's image size (a scripted policy
+latency-aware inference time; with `remote` the chunks come from a policy server
+(fawam.runtime.remote.RemotePolicy) and all else runs here. The env renders at the checkpoint's image size (a scripted policy
 reads no image: its env renders only for a video). Ground truth comes from the robot's status
 (privileged contact force, success, failure reason, progress), read after every tick by a thin
 wrapper around `SimRobot`, which also keeps the 30 Hz camera frames for a video; a wrapper around
@@ -60,6 +61,8 @@ class MeasuredRobot:
 
     def close(self) -> None:
         self.robot.close()
+        if self.cmd.remote:
+            self.policy.close()
 
 
 class ChunkTape:
@@ -118,12 +121,19 @@ class TaskRunner:
         from fawam.sim import make_env
         from fawam.sim.robot_io import SimRobot
 
-        size = policy_image_size(cmd.policy)
-        kw = {} if size is None else {"image_width": size[0], "image_height": size[1]}
+        if cmd.remote:                     # the server says what it reads; it resets with our task and seed
+            from fawam.runtime.remote import RemotePolicy
+
+            self.policy = RemotePolicy(cmd.remote, task=task)
+            size = self.policy.metadata.get("image_size")
+        else:
+            size = policy_image_size(cmd.policy)
+        kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
         self.task, self.cmd = task, cmd
         self.env = make_env(task, render=render or size is not None, perturbation=cmd.perturbation, **kw)
         self.robot = MeasuredRobot(SimRobot(self.env))
-        self.policy = load_policy(cmd.policy, self.env)
+        if not cmd.remote:
+            self.policy = load_policy(cmd.policy, self.env)
         self.corrector = None
         if cmd.corrector:
             from fawam.policies.residual_corrector import LearnedCorrector

@@ -2,6 +2,7 @@
 
     fawam eval --policy runs/small/action/final --corrector runs/small/residual/final --out runs/eval
     fawam eval --policy scripted:privileged --trials 5 --workers 2 --out /tmp/eval_priv
+    fawam eval --remote ws://127.0.0.1:8000 --trials 5 --out /tmp/eval_remote     # a `fawam serve`
 
 Trial i of a task runs on env seed EVAL_FIRST_SEED + i (>= 1,000,000: disjoint from the
 demonstrations' 0.. and the interventions' 500,000..). Each finished episode's record is written
@@ -39,7 +40,8 @@ INFO_FILE = "eval_info.json"
 
 def checkpoint_ids(cmd: EvalCommand) -> dict:
     """The module ids (config.json "modules") of the policy and corrector checkpoints;
-    'scripted:<mode>' for a scripted policy, None for no corrector."""
+    'scripted:<mode>' for a scripted policy, the server's model_id for a remote one, None for no
+    corrector."""
     from fawam.policies.load import parse_policy_spec
 
     def ids(directory: str) -> dict:
@@ -47,10 +49,16 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
 
         return read_config(directory)["modules"]
 
-    kind, arg = parse_policy_spec(cmd.policy)
-    if kind == "checkpoint" and not Path(arg).is_dir():
-        raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
-    policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
+    if cmd.remote:
+        from fawam.runtime.remote import RemotePolicy
+
+        with RemotePolicy(cmd.remote) as remote:
+            policy = remote.metadata.get("model_id")
+    else:
+        kind, arg = parse_policy_spec(cmd.policy)
+        if kind == "checkpoint" and not Path(arg).is_dir():
+            raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
+        policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
     if cmd.corrector and not Path(cmd.corrector).is_dir():
         raise FileNotFoundError(f"corrector checkpoint {cmd.corrector} does not exist")
     return {"policy": policy, "corrector": ids(cmd.corrector) if cmd.corrector else None}
@@ -124,7 +132,7 @@ class EpisodeRunner:
 
             outcome = (f"SUCCESS in {record['time_to_success_s']:.2f} s" if record["success"]
                        else f"FAILED ({record['failure_reason']}) at {record['duration_s']:.2f} s")
-            title = f"{task} seed {seed} [{self.cmd.policy}]: {outcome}"
+            title = f"{task} seed {seed} [{self.cmd.policy or self.cmd.remote}]: {outcome}"
             path = write_rollout_video(video_path(out, task, seed), drawing, title=title)
             record["video"] = str(path.relative_to(out))
         path = episode_path(out, task, seed)

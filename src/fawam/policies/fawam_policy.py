@@ -27,6 +27,7 @@ trained on (its `instructions`). A chunk that comes out non-finite anyway raises
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
@@ -164,6 +165,14 @@ class FawamPolicy:
                    input_limit_scales)
 
     # ---- episode state -------------------------------------------------------------------------
+
+    def fork(self) -> "FawamPolicy":
+        """A policy sharing these networks (never written at inference) with its own episode
+        state, reset: one per client of a policy server (fawam.serving), whose memory frames and
+        sampler are that client's episode alone."""
+        twin = copy.copy(self)
+        twin.reset()
+        return twin
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: forget the memory frames and re-seed the sampler."""

@@ -9,6 +9,7 @@ thread, so the loop keeps commanding while a chunk is inferred; it measures each
 the wall time from submission to the result being ready (queueing included: what the robot waits),
 and never blocks on a policy that does not return (the loop's chunk deadline decides when a
 chunk is missing: fawam.runtime.timing).
+`run_chunk` is the one call of a policy (the worker's, and the policy server's: fawam.serving).
 `ConstantPolicy` and `ReplayPolicy` are trivial policies for tests, benchmarks and baselines.
 """
 
@@ -56,10 +57,12 @@ class ChunkResult:
 def _serve(requests: queue.SimpleQueue, policy) -> None:
     while (item := requests.get()) is not None:
         future, request_id, obs, t_submit = item
-        future.set_result(_call(policy, request_id, obs, t_submit))
+        future.set_result(run_chunk(policy, request_id, obs, t_submit))
 
 
-def _call(policy, request_id: int, obs, t_submit: float) -> ChunkResult:
+def run_chunk(policy, request_id, obs, t_submit: float) -> ChunkResult:
+    """The one place a chunk policy is called: the inference worker here, the policy server
+    (fawam.serving) for each request. Any exception is the result's error, never raised."""
     actions = wrenches = error = None
     try:
         out = policy.predict_chunk(obs)
