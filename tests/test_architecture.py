@@ -1,11 +1,12 @@
 """Facts about the house a newcomer can check from the imports (docs/architecture.md).
 
 Floors, bottom up: the base modules (suite, files, signal, presets) < sim, data, models <
-policies < train, runtime < collect, eval < cli. No module imports from a higher floor (a lazy
+policies < train, runtime < collect, eval, serving < cli. No module imports from a higher floor (a lazy
 import inside a function counts too); models import only models; the runtime imports no torch,
 no simulator, no policy; the simulator never imports policies, models or training; the registry
 imports only config dataclasses; there is no import cycle; no source file is over 500 lines;
-exactly one function runs a chunk policy (the runtime's inference worker).
+exactly one function runs a chunk policy (the runtime's `run_chunk`, which its inference worker
+and the policy server call); the policy server imports no torch, no simulator, no policy.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "fawam"
 FLOOR = {"sim": 1, "data": 1, "models": 1, "policies": 2, "train": 3, "runtime": 3, "collect": 4, "eval": 4,
-         "cli": 5}
+         "serving": 4, "cli": 5}
 ENTRY_POINTS = ("fawam", "fawam.__main__")   # `import fawam` registers the Gymnasium ids; `python -m fawam`
 
 
@@ -87,6 +88,9 @@ def test_models_import_only_models_the_runtime_no_torch_the_simulator_no_policie
         if m.startswith("fawam.runtime"):
             assert not {d for d in deps if d.split(".")[0] in ("torch", "mujoco")}, m
             assert not {d for d in deps if d.startswith(("fawam.sim", "fawam.policies", "fawam.models"))}, m
+        if m == "fawam.serving.server":        # it serves whatever policy it is given
+            assert not {d for d in deps if d.split(".")[0] in ("torch", "mujoco")
+                        or d.startswith(("fawam.sim", "fawam.policies", "fawam.models"))}, m
         if m.startswith("fawam.sim"):
             assert not {d for d in deps if d.startswith(("fawam.policies", "fawam.models", "fawam.train",
                                                          "fawam.runtime"))}, m
@@ -117,7 +121,7 @@ def test_no_source_file_is_over_500_lines():
 
 def test_exactly_one_function_runs_a_chunk_policy():
     """Calls of `.predict_chunk(` outside a policy's own `predict_chunk` (a wrapper that delegates
-    is a policy, not a loop): only the runtime's inference worker."""
+    is a policy, not a loop): only the runtime's `run_chunk`."""
     callers = []
     for m, tree in _trees().items():
         for fn in ast.walk(tree):

@@ -61,8 +61,6 @@ class MeasuredRobot:
 
     def close(self) -> None:
         self.robot.close()
-        if self.cmd.remote:
-            self.policy.close()
 
 
 class ChunkTape:
@@ -164,3 +162,5 @@ class TaskRunner:
 
     def close(self) -> None:
         self.robot.close()
+        if self.cmd.remote:
+            self.policy.close()

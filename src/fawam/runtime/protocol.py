@@ -87,7 +87,7 @@ def unpackb(data) -> dict:
     except ProtocolError:
         raise
     except Exception as e:  # noqa: BLE001 - msgpack raises several types for bad bytes
-        raise ProtocolError(f"not a msgpack message: {type(e).__name__}: {e}") from e
+        raise ProtocolError(f"not a msgpack message: {type(e).__name__}: {e or 'invalid bytes'}") from e
     if not isinstance(obj, dict):
         raise ProtocolError(f"a message must be a map, got {type(obj).__name__}")
     return obj

@@ -21,6 +21,7 @@ from __future__ import annotations
 import itertools
 import logging
 import time
+from contextlib import ExitStack
 
 import numpy as np
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
@@ -53,17 +54,18 @@ class RemotePolicy:
     # ---- the connection ---------------------------------------------------------------------------
     def _connect(self) -> dict:
         headers = {"Authorization": f"Api-Key {self.api_key}"} if self.api_key else None
+        stack = ExitStack()           # the connection as the context manager websockets wants it
         try:
-            ws = connect(self.url, additional_headers=headers, open_timeout=self.connect_timeout_s,
-                         max_size=self.max_message_bytes, compression=None, close_timeout=1.0)
+            ws = stack.enter_context(connect(self.url, additional_headers=headers, open_timeout=self.connect_timeout_s,
+                                             max_size=self.max_message_bytes, compression=None, close_timeout=1.0))
         except (OSError, InvalidHandshake, InvalidURI, TimeoutError) as e:
             raise ConnectionError(f"cannot reach the policy server at {self.url}: {type(e).__name__}: {e}") from e
         try:
             meta = unpackb(ws.recv(timeout=self.connect_timeout_s))
         except (ConnectionClosed, TimeoutError, ProtocolError) as e:
-            ws.close()
+            stack.close()
             raise ConnectionError(f"the policy server at {self.url} sent no metadata: {e}") from e
-        self._ws = ws
+        self._ws, self._stack = ws, stack
         return meta
 
     def _ensure_connected(self) -> None:
@@ -77,9 +79,7 @@ class RemotePolicy:
             self._exchange(dict(self._reset_msg))
 
     def _drop(self, why: Exception) -> ConnectionError:
-        if self._ws is not None:
-            self._ws.close()
-            self._ws = None
+        self.close()
         return ConnectionError(f"the policy server at {self.url} is gone: {type(why).__name__}: {why}")
 
     def _exchange(self, msg: dict) -> dict:
@@ -122,8 +122,8 @@ class RemotePolicy:
 
     def close(self) -> None:
         if self._ws is not None:
-            self._ws.close()
             self._ws = None
+            self._stack.close()
 
     def __enter__(self):
         return self
