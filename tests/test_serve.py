@@ -228,3 +228,23 @@ def test_no_server_is_a_clear_connection_error():
         RemotePolicy(url, connect_timeout_s=2.0)
     with pytest.raises(ValueError, match="ws://"):
         RemotePolicy("http://127.0.0.1:1")
+
+
+def test_after_a_lost_server_the_next_request_reconnects_and_replays_the_episodes_reset(env):
+    first = serve("scripted:privileged")
+    port = first.port
+    with RemotePolicy(first.url, task="erase_whiteboard") as remote:
+        env.reset(seed=5)
+        obs = env.observation()
+        remote.reset(seed=5)
+        expected = remote.predict_chunk(obs)[0]
+        first.stop()
+        with pytest.raises(ConnectionError, match="is gone|cannot reach"):
+            remote.predict_chunk(obs)
+        new, meta, spec = build("scripted:privileged")
+        second = PolicyServer(new, meta, spec, port=port).start()
+        try:
+            got = remote.predict_chunk(obs)[0]          # a fresh state on the new server, reset again first
+        finally:
+            second.stop()
+    assert remote.reconnects == 1 and np.array_equal(got, expected)

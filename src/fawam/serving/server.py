@@ -15,7 +15,8 @@ wrong and the connection stays open; a message over `max_message_bytes` closes t
 (code 1009, the websockets library's), a wrong or missing key refuses the handshake (HTTP 401).
 Inference runs on a pool of `workers` threads (default 1: one model, one device, one call at a
 time), so the event loop keeps answering other clients, pings and `GET /healthz` meanwhile; a
-client gone mid-request costs its one call, whose reply is dropped.
+client gone mid-request costs its one call, whose reply is dropped. A reply's
+server_timing.infer_ms is the policy call alone, from its start on an inference thread.
 """
 
 from __future__ import annotations
@@ -109,6 +110,11 @@ def _reset(policy, seed, task) -> None:
         reset(seed=seed, task=task)
     else:
         reset_policy(policy, seed)
+
+
+def _infer(policy, request_id, obs):
+    """On an inference thread: the call timed from its start (infer_ms excludes the queue)."""
+    return run_chunk(policy, request_id, obs, time.perf_counter())
 
 
 class PolicyServer:
@@ -224,7 +230,7 @@ class PolicyServer:
             obs = check_observation(msg, self.spec)
         except (ProtocolError, ValueError) as e:
             return {ERROR_KEY: str(e), REQUEST_ID_KEY: rid}
-        res = await self._run(run_chunk, policy, rid, obs, time.perf_counter())
+        res = await self._run(_infer, policy, rid, obs)
         if res.error is not None:
             return {ERROR_KEY: f"the policy refused the observation: {res.error}", REQUEST_ID_KEY: rid}
         actions, wrenches, problem = check_chunk(res.actions, res.wrenches)
