@@ -248,3 +248,17 @@ def test_after_a_lost_server_the_next_request_reconnects_and_replays_the_episode
         finally:
             second.stop()
     assert remote.reconnects == 1 and np.array_equal(got, expected)
+
+
+def test_fawam_serve_names_a_missing_policy_checkpoint_or_key_file(tmp_path, capsys):
+    from fawam.cli import main
+
+    assert main(["serve"]) == 2 and "--policy" in capsys.readouterr().err
+    assert main(["serve", "--policy", str(tmp_path / "none")]) == 2 and "does not exist" in capsys.readouterr().err
+    assert main(["serve", "--policy", "scripted:noisy", "--api-key-file", str(tmp_path / "k")]) == 2
+    assert "API key file" in capsys.readouterr().err
+    (tmp_path / "k").write_text("two words\n")
+    with pytest.raises(ValueError, match="one key without spaces"):
+        ServeCommand(policy="scripted:noisy", api_key_file=str(tmp_path / "k")).api_key()
+    (tmp_path / "k").write_text("s3cret\n")
+    assert ServeCommand(policy="scripted:noisy", api_key_file=str(tmp_path / "k")).api_key() == "s3cret"

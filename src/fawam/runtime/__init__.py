@@ -11,6 +11,9 @@ corrector, the safety layer and a robot.
     timing.py     when a chunk in flight arrives or misses its deadline, in the three time modes
     loop.py       ControlLoop: 120 Hz wrench, 30 Hz frames, 10..120 Hz corrector, a chunk per second
     summary.py    the rollout's summary.json
+    protocol.py   the policy server's wire format (openpi's msgpack-numpy over a websocket)
+    remote.py     RemotePolicy: a chunk policy that asks a policy server (fawam.serving); import it
+                  from its module (it needs websockets and msgpack, the loop does not)
 """
 
 from fawam.runtime.config import RuntimeConfig

@@ -122,11 +122,11 @@ def build(spec: str):
 def run(cmd: ServeCommand) -> int:
     if not cmd.policy:
         raise ValueError("give --policy: a FawamPolicy checkpoint directory or scripted:<mode>")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     key = cmd.api_key()
+    new_policy, meta, spec = build(cmd.policy)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if cmd.host not in LOOPBACK and key is None:
         logging.getLogger("fawam.serving").warning("serving on %s without an API key: anyone who reaches the port "
                                                    "can drive the policy", cmd.host)
-    new_policy, meta, spec = build(cmd.policy)
     PolicyServer(new_policy, meta, spec, cmd.host, cmd.port, key, cmd.max_message_bytes, cmd.workers).serve_forever()
     return 0
