@@ -262,3 +262,24 @@ def test_fawam_serve_names_a_missing_policy_checkpoint_or_key_file(tmp_path, cap
         ServeCommand(policy="scripted:noisy", api_key_file=str(tmp_path / "k")).api_key()
     (tmp_path / "k").write_text("s3cret\n")
     assert ServeCommand(policy="scripted:noisy", api_key_file=str(tmp_path / "k")).api_key() == "s3cret"
+
+
+class SlowFirstPolicy(StepPolicy):
+    def predict_chunk(self, obs):
+        if self.calls == 0:
+            time.sleep(0.6)
+        return super().predict_chunk(obs)
+
+
+def test_a_late_reply_is_dropped_and_the_next_request_gets_its_own_on_the_same_connection():
+    server = serve(lambda: SlowFirstPolicy(np.zeros(6)))
+    try:
+        with RemotePolicy(server.url, timeout_s=0.3) as remote:
+            with pytest.raises(TimeoutError, match="no reply"):
+                remote.predict_chunk({"wrench": np.zeros((60, 6)), "proprio": np.zeros(12), "instruction": "x"})
+            remote.timeout_s = 5.0                      # the server answers in order: call 1 first, then ours
+            actions, _ = remote.predict_chunk({"wrench": np.zeros((60, 6)), "proprio": np.zeros(12),
+                                               "instruction": "x"})
+    finally:
+        server.stop()
+    assert remote.reconnects == 0 and actions[0, 0] == pytest.approx(0.002)   # call 2's chunk, not call 1's

@@ -92,11 +92,13 @@ class RemotePolicy:
             while True:
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise TimeoutError(f"no reply from {self.url} to request {rid} within {self.timeout_s:g} s")
+                    raise TimeoutError
                 reply = unpackb(self._ws.recv(timeout=left))
                 if reply.get(REQUEST_ID_KEY) == rid:
                     break
                 log.info("dropped a late reply to request %s", reply.get(REQUEST_ID_KEY))
+        except TimeoutError as e:    # the connection stays: the late reply is dropped when it comes
+            raise TimeoutError(f"no reply from {self.url} to request {rid} within {self.timeout_s:g} s") from e
         except (ConnectionClosed, OSError) as e:
             raise self._drop(e) from e
         if ERROR_KEY in reply:

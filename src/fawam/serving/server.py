@@ -204,6 +204,7 @@ class PolicyServer:
 
     async def _handle(self, ws) -> None:
         self.connections += 1
+        policy = None
         try:
             policy = await self._run(self.new_policy)
             await ws.send(packb(self.metadata))
@@ -216,6 +217,9 @@ class PolicyServer:
             await ws.close(1011, "internal server error")
         finally:
             self.connections -= 1
+            close = getattr(policy, "close", None)      # a scripted session's env
+            if close is not None:
+                await self._run(close)
 
     async def _answer(self, policy, message) -> dict:
         rid = None
