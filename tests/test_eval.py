@@ -92,9 +92,17 @@ def test_rerun_skips_finished_episodes_and_writes_the_same_file(evaluated, tmp_p
 
 def test_another_config_in_the_same_directory_is_refused(evaluated):
     out, _ = evaluated
-    for change in ({"tau": 0.5}, {"perturbation": True}, {"latency_aware": True}, {"policy": "scripted:noisy"}):
+    for change in ({"tau": 0.5}, {"perturbation": True}, {"latency_aware": True}, {"policy": "scripted:noisy"},
+                   {"chunk_period_s": 0.25}):
         with pytest.raises(ValueError, match="another config"):
             run_eval(_cmd(out, **change))
+
+
+def test_a_shorter_replanning_period_requests_chunks_that_often(tmp_path):
+    info = run_eval(_cmd(tmp_path, tasks=("peel_cucumber",), trials=1, chunk_period_s=0.25))
+    rec = info["episodes"][0]
+    assert info["config"]["runtime"]["chunk_period_s"] == 0.25
+    assert rec["chunks"]["requested"] >= 4 * int(rec["duration_s"]) - 1
 
 
 def test_a_record_of_another_config_is_refused(tmp_path):

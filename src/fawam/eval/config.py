@@ -32,6 +32,9 @@ class EvalCommand:
     tau: float = field(default=0.8, metadata=_help("gate threshold: the residual applies iff gate > tau"))
     latency_aware: bool = field(default=False, metadata=_help(
         "inference costs its measured wall time in simulated time (default: ideal, free inference)"))
+    chunk_period_s: float | None = field(default=None, metadata=_help(
+        "time between chunk requests (default: the chunk's length, 1 s as the paper); a shorter "
+        "replanning period is a reported variant, not the headline"))
     workers: int = field(default=1, metadata=_help("parallel worker processes, one policy load each"))
     videos: int = field(default=0, metadata=_help(
         "an mp4 of each of the first N trials of every task (views, wrench vs prediction, gate)"))
@@ -77,4 +80,5 @@ def runtime_config(cmd: EvalCommand, video: bool):
     and latency mode, and the per-tick trace where a video is drawn from it."""
     from fawam.runtime import RuntimeConfig
 
-    return RuntimeConfig(tau=float(cmd.tau), latency_aware=bool(cmd.latency_aware), record_trace=video)
+    return RuntimeConfig(tau=float(cmd.tau), latency_aware=bool(cmd.latency_aware), record_trace=video,
+                         chunk_period_s=cmd.chunk_period_s)
