@@ -171,6 +171,20 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_export_lerobot(args) -> int:
+    from fawam.data.lerobot_export import ExportLerobotCommand, export_lerobot
+
+    print(json.dumps(export_lerobot(options(ExportLerobotCommand, args)), indent=2))
+    return 0
+
+
+def _cmd_import_lerobot(args) -> int:
+    from fawam.data.lerobot_import import ImportLerobotCommand, import_lerobot
+
+    print(json.dumps(import_lerobot(options(ImportLerobotCommand, args)), indent=2))
+    return 0
+
+
 def _cmd_viz(args) -> int:
     from fawam.data.store import load_episode
     from fawam.data.viz import plot_episode, render_episode_video
@@ -227,6 +241,20 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_options(s, EvalCommand, set())
     s.set_defaults(func=_cmd_eval)
+
+    from fawam.data import lerobot_export, lerobot_import
+
+    s = sub.add_parser("export-lerobot", help="write an episode store as a LeRobot v3.0 dataset",
+                       description=lerobot_export.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, lerobot_export.ExportLerobotCommand, set())
+    s.set_defaults(func=_cmd_export_lerobot)
+
+    s = sub.add_parser("import-lerobot", help="read a LeRobot v3.0 dataset with a force/torque feature into an "
+                       "episode store", description=lerobot_import.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("dataset", help="LeRobot v3.0 dataset directory (local)")
+    add_options(s, lerobot_import.ImportLerobotCommand, {"dataset"})
+    s.set_defaults(func=_cmd_import_lerobot)
 
     s = sub.add_parser("viz", help="video (three views + wrench trace) and wrench/contact plot of one episode")
     s.add_argument("episode", help="an episode directory of the store")

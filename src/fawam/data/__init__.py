@@ -4,6 +4,7 @@
     load_episode(path) -> Episode             verified; EpisodeCorruptError names the bad file
     EpisodeStore(root)                        listing, resuming, iteration that skips damaged episodes
     Recorder                                  rollout on_step hook -> episode dict
+    lerobot_export / lerobot_import           the store as a LeRobot v3.0 dataset and back
 """
 
 from fawam.data.recorder import Recorder
