@@ -57,7 +57,9 @@ def test_the_export_follows_the_v3_layout_file_by_file(exported):
     assert f["action"] == {"dtype": "float64", "shape": [6], "names": ["x", "y", "z", "rx", "ry", "rz"]}
     assert f["observation.wrench"]["shape"] == [4, 6] and f["observation.wrench"]["dtype"] == "float64"
     assert f["observation.wrench"]["names"]["axes"] == ["fx", "fy", "fz", "tx", "ty", "tz"]
-    assert f["observation.wrench_raw"]["shape"] == [4, 6] and f["observation.wrench_t_s"]["shape"] == [4]
+    assert f["observation.wrench_raw"]["shape"] == [4, 6] and f["fawam.wrench.t_s"]["shape"] == [4]
+    assert f["fawam.wrench.count"]["shape"] == [1] and f["fawam.t_s"]["dtype"] == "float64"
+    assert {k for k in f if k.startswith("observation.")} == {"observation.state", "observation.wrench", "observation.wrench_raw", *[f"observation.images.{c}" for c in CAMS]}
     for c in CAMS:
         v = f[f"observation.images.{c}"]
         assert v["dtype"] == "video" and v["shape"] == [96, 128, 3] and v["names"] == ["height", "width", "channels"]
@@ -143,7 +145,7 @@ def test_a_recorded_rollout_round_trips_and_its_rows_hold_what_the_env_observed(
     blocks = np.concatenate([np.zeros((14, 4, 6)), np.asarray(data.column("observation.wrench").to_pylist())])
     for k in range(40):
         np.testing.assert_array_equal(blocks[k:k + 15].reshape(60, 6).astype(np.float32), seen[k])
-    assert data.column("observation.wrench_count").to_pylist() == [0] + [4] * 39
+    assert data.column("fawam.wrench.count").to_pylist() == [0] + [4] * 39
     ep = load_episode(EpisodeStore(tmp_path / "store").episodes()[0])
     tared = ep.wrench["raw"] - np.asarray(ep.meta["wrench_tare_offset"])
     np.testing.assert_allclose(sps.sosfilt(butterworth_sos(), tared, axis=0), ep.wrench["filtered"], atol=1e-12)
@@ -261,3 +263,37 @@ def test_size_limits_spread_rows_and_videos_over_files_that_read_back(exported, 
         ea, eb = load_episode(pa_), load_episode(pb)
         assert all(np.array_equal(x, eb.streams[g][n]) for g, s in ea.streams.items() for n, x in s.items())
     assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "back")]) == 2     # already there: refused
+
+
+def test_a_dataset_written_by_lerobot_itself_imports(tmp_path):
+    """LeRobot's own writer (h264, yuv420p: lossy) with a [6] force per frame: numbers exact, held to
+    120 Hz; pixels within the codec's loss (chroma subsampling blurs the coloured square's edges)."""
+    lerobot = pytest.importorskip("ledataset.datasets.lerobot_dataset", reason="LeRobot (lerobot-dataset) not installed")
+    feats = {"observation.state": {"dtype": "float32", "shape": (12,), "names": None},
+             "observation.force": {"dtype": "float32", "shape": (6,), "names": None},
+             "action": {"dtype": "float32", "shape": (6,), "names": None},
+             "observation.images.wrist": {"dtype": "video", "shape": (96, 128, 3), "names": ["height", "width", "channels"]}}
+    ds = lerobot.LeRobotDataset.create("local/v", fps=30, features=feats, root=tmp_path / "lr", vcodec="h264")
+    rng = np.random.default_rng(0)
+    written = []
+    for _ in range(2):
+        for k in range(20):
+            img = np.full((96, 128, 3), 60, np.uint8)
+            img[30:50, 4 * k:4 * k + 16] = (250, 200, 30)
+            frame = {"observation.state": rng.standard_normal(12).astype(np.float32),
+                     "observation.force": rng.standard_normal(6).astype(np.float32),
+                     "action": rng.standard_normal(6).astype(np.float32), "observation.images.wrist": img}
+            written.append(frame)
+            ds.add_frame({**frame, "task": "wipe the vase"})
+        ds.save_episode()
+    ds.finalize()
+    assert main(["import-lerobot", str(tmp_path / "lr"), "--out", str(tmp_path / "st"),
+                 "--wrench-key", "observation.force", "--task", "wipe_vase"]) == 0
+    for e, path in enumerate(EpisodeStore(tmp_path / "st").episodes("wipe_vase")):
+        ep, ref = load_episode(path), written[20 * e:20 * e + 20]
+        assert ep.meta["instruction"] == "wipe the vase" and ep.meta["seed"] == e
+        np.testing.assert_array_equal(ep.frames["proprio"], [f["observation.state"] for f in ref])
+        np.testing.assert_array_equal(ep.frames["action"], [f["action"] for f in ref])
+        np.testing.assert_array_equal(ep.wrench["raw"], np.repeat([f["observation.force"] for f in ref], 4, axis=0))
+        err = np.abs(ep.images()["wrist"].astype(int) - [f["observation.images.wrist"] for f in ref])
+        assert err.mean() < 1.0 and err.max() <= 80, (err.mean(), err.max())

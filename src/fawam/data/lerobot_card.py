@@ -61,12 +61,13 @@ Tasks (instructions, `meta/tasks.parquet`):
   Filtered: a causal {FILTER_ORDER}nd-order Butterworth low-pass at {FILTER_CUTOFF_HZ:g} Hz run at 120 Hz
   from a zero state at the first sample (`scipy.signal.sosfilt`, fawam.signal.WrenchFilter).
 - `observation.wrench_raw`: the same samples untared and unfiltered (bias, drift and noise in).
-- `observation.wrench_t_s`: their times (s, simulation clock); `fawam.t_s`: the frame's own time.
+- `fawam.wrench.t_s`: their times (s, simulation clock); `fawam.t_s`: the frame's own time. Only
+  what a policy may consume is under `observation.` (LeRobot's policies take all of it as input).
 
 ## 120 Hz inside 30 Hz rows
 
 Each frame row holds the wrench samples measured since the previous frame, up to and including
-its own observation time, newest last: `observation.wrench_count` of them (4 in every frame but
+its own observation time, newest last: `fawam.wrench.count` of them (4 in every frame but
 the first, which has none), right-aligned in the `[4, 6]` block with zeros before them. The
 model's 60-sample (0.5 s) filtered window at frame k is therefore the concatenation of the blocks
 of frames k-14 .. k (zeros before the episode), exactly what the simulator observed. The samples

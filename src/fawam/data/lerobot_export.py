@@ -143,7 +143,7 @@ def episode_rows(ep, e: int, first_index: int, task_index: int, fps: int) -> tup
         (images if key.startswith(fmt.IMAGE_PREFIX) else cols)[key] = arr
     for name, arr in wrench.items():
         cols[fmt.wrench_key(name)] = _block(np.asarray(arr), start, count, slots)
-    cols[fmt.WRENCH_KEYS["filtered"] + fmt.COUNT_SUFFIX] = count.astype(np.int64)
+    cols[fmt.COUNT_KEY] = count.astype(np.int64)
     specs = {k: {"dtype": fmt.dtype_name(v.dtype), "shape": list(v.shape[1:]) or [1],
                  "names": fmt.feature_names(k, v.shape[1:])} for k, v in cols.items()}
     specs.update({k: {"dtype": "video", "shape": list(v.shape[1:]), "names": ["height", "width", "channels"]}

@@ -11,7 +11,9 @@
 
 The 120 Hz wrench group becomes [S, ...] features of the 30 Hz frame rows (S = 4 samples per frame):
 row k holds the samples measured in (t[k-1], t[k]], the newest last, i.e. what the observation of
-frame k added to the wrench history (`observation.wrench_count` of them; earlier slots are zero).
+frame k added to the wrench history (`fawam.wrench.count` of them; earlier slots are zero).
+Only what a policy may consume is under `observation.`: LeRobot's policies take every
+`observation.*` feature as an input, so sample times and counts live under `fawam.`.
 The samples measured after the last frame (during its action) belong to no observation: they go
 to the episode's row of meta/episodes (`fawam/wrench_after_last/<stream>`), so the 120 Hz streams
 rebuild sample for sample (fawam.data.lerobot_import).
@@ -50,8 +52,8 @@ WRENCH_NAMES = ["fx", "fy", "fz", "tx", "ty", "tz"]                 # N, N m
 
 # Store stream -> feature key. Streams not named here keep their name under "fawam.".
 FRAME_KEYS = {"proprio": "observation.state", "action": "action", "t_s": "fawam.t_s"}
-WRENCH_KEYS = {"filtered": "observation.wrench", "raw": "observation.wrench_raw", "t_s": "observation.wrench_t_s"}
-COUNT_SUFFIX = "_count"                  # <wrench key>_count: samples a frame row holds
+WRENCH_KEYS = {"filtered": "observation.wrench", "raw": "observation.wrench_raw", "t_s": "fawam.wrench.t_s"}
+COUNT_KEY = "fawam.wrench.count"         # samples a frame row holds
 IMAGE_PREFIX = "observation.images."
 AFTER_LAST_PREFIX = "fawam/wrench_after_last/"
 META_COLUMN = "fawam/meta"               # the episode's meta.json (JSON), for an exact round trip

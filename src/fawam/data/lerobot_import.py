@@ -79,13 +79,13 @@ def read_video_span(path: Path, from_s: float, n: int, fps: int) -> np.ndarray:
     return np.stack(out)
 
 
-def _wrench_ours(cols: dict, row: dict, info: dict, key: str) -> dict:
+def _wrench_ours(cols: dict, row: dict) -> dict:
     """Our export: the valid slots of every frame block, then the samples after the last frame."""
-    count = cols[key + fmt.COUNT_SUFFIX].reshape(-1)
-    slots = info["features"][key]["shape"][0]
+    count = cols[fmt.COUNT_KEY].reshape(-1)
     out = {}
     for name in [c[len(fmt.AFTER_LAST_PREFIX):] for c in row if c.startswith(fmt.AFTER_LAST_PREFIX)]:
         block = cols[fmt.wrench_key(name)]
+        slots = block.shape[1]
         parts = [block[k, slots - c:] for k, c in enumerate(count) if c] + \
                 [np.asarray(row[fmt.AFTER_LAST_PREFIX + name], dtype=block.dtype).reshape(-1, *block.shape[2:])]
         out[name] = np.concatenate(parts)
@@ -148,7 +148,7 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
 
 def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, tasks: dict, per_task: dict) -> dict:
     fps, feats = int(info["fps"]), info["features"]
-    ours = fmt.META_COLUMN in row and cmd.wrench_key + fmt.COUNT_SUFFIX in cols
+    ours = fmt.META_COLUMN in row and fmt.COUNT_KEY in cols
     T = len(cols["frame_index"])
     frames = {"t_s": cols["fawam.t_s"].reshape(-1) if "fawam.t_s" in cols else cols["timestamp"].astype(np.float64).reshape(-1)}
     frames["proprio"] = np.concatenate([cols[k].reshape(T, -1) for k in cmd.state_key], axis=1)
@@ -166,7 +166,7 @@ def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, 
             name = k[len("fawam."):]
             if k.startswith("fawam.") and not k.startswith("fawam.wrench.") and name != "t_s":
                 frames[name] = v.reshape(T) if list(feats[k]["shape"]) == [1] else v
-        wrench = _wrench_ours(cols, row, info, cmd.wrench_key)
+        wrench = _wrench_ours(cols, row)
         store = full["store_streams"]                               # rates and order of the store's streams
         rates = {g: float(v["rate_hz"]) for g, v in store.items()}
         first = store["frames"]["names"]
