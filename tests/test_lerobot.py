@@ -101,6 +101,26 @@ def test_the_round_trip_gives_back_every_stream_exactly(exported):
         assert {k: v for k, v in ea.meta.items() if k not in skip} == {k: v for k, v in eb.meta.items() if k not in skip}
 
 
+def test_the_lossy_codec_keeps_every_number_and_images_within_its_loss(exported, tmp_path):
+    assert main(["export-lerobot", "--store", str(exported / "store"), "--out", str(tmp_path / "ds"),
+                 "--video-codec", "libx264"]) == 0
+    info = json.loads((tmp_path / "ds/meta/info.json").read_text())
+    assert info["features"]["observation.images.top"]["info"]["video.pix_fmt"] == "yuv420p"
+    assert "lossy" in (tmp_path / "ds/README.md").read_text()
+    mb = {d: sum(p.stat().st_size for p in (d / "videos").rglob("*.mp4")) for d in (tmp_path / "ds", exported / "ds")}
+    assert mb[tmp_path / "ds"] < mb[exported / "ds"]
+    assert main(["import-lerobot", str(tmp_path / "ds"), "--out", str(tmp_path / "back")]) == 0
+    for pa_, pb in zip(EpisodeStore(exported / "store").episodes(), EpisodeStore(tmp_path / "back").episodes()):
+        ea, eb = load_episode(pa_), load_episode(pb)
+        assert all(np.array_equal(x, eb.wrench[n]) for n, x in ea.wrench.items())
+        for name, x in ea.frames.items():
+            if name.startswith("image."):
+                err = np.abs(x.astype(int) - eb.frames[name])
+                assert x.shape == eb.frames[name].shape and err.mean() < 3.0, (name, err.mean())  # measured 1.2
+            else:
+                assert np.array_equal(x, eb.frames[name]), name
+
+
 def test_the_60_sample_window_is_the_last_15_frame_rows(exported):
     """What a LeRobot user rebuilds from the frame rows is what fawam's windows hold."""
     data = pq.read_table(exported / "ds/data/chunk-000/file-000.parquet")
@@ -170,6 +190,12 @@ def test_stats_are_lerobots_per_feature_statistics(exported):
     assert stats["observation.state"]["min"] == pytest.approx(state.min(0).tolist())
     s = feature_stats(np.zeros((5, 4, 6)))
     assert s["mean"].shape == (6,) and s["count"].tolist() == [5]
+    img = np.random.default_rng(0).integers(0, 256, (7, 9, 11, 3)).astype(np.uint8)
+    s, px = feature_stats(img, image=True), img.reshape(-1, 3) / 255.0      # from histograms, exactly
+    for key, ref in {"min": px.min(0), "max": px.max(0), "mean": px.mean(0), "std": px.std(0),
+                     "q01": np.quantile(px, 0.01, axis=0), "q50": np.quantile(px, 0.5, axis=0),
+                     "q99": np.quantile(px, 0.99, axis=0)}.items():
+        np.testing.assert_allclose(s[key].reshape(3), ref, atol=1e-12, err_msg=key)
 
 
 def test_a_single_frame_rate_force_feature_is_held_to_120_hz_and_filtered(exported, tmp_path):

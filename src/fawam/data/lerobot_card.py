@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from fawam.data.video import VIDEO_CODEC
 from fawam.signal import FILTER_CUTOFF_HZ, FILTER_ORDER
 
 
@@ -18,7 +17,11 @@ def _first_meta(paths: list) -> dict:
     return json.loads((Path(paths[0]) / "meta.json").read_text()) if paths else {}
 
 
-def dataset_card(info: dict, instructions: list[str], paths: list) -> str:
+VIDEO_NOTES = {"libx264rgb": "H.264 4:4:4 RGB, crf 0: lossless, decoded pixels equal the recorded ones",
+               "libx264": "H.264 yuv420p, crf 18: lossy, chroma subsampling blurs sharp colour edges"}
+
+
+def dataset_card(info: dict, instructions: list[str], paths: list, codec: str) -> str:
     feats = info["features"]
     rows = "\n".join(f"| `{k}` | {f['dtype']} | {f['shape']} | {_names(f.get('names'))} |" for k, f in feats.items())
     fps, meta = info["fps"], _first_meta(paths)
@@ -81,9 +84,8 @@ measured during the last frame's action belong to no observation; they are in th
 
 ## Videos
 
-One mp4 per camera per file, episodes back to back, encoded with `{VIDEO_CODEC}` (H.264 4:4:4 RGB,
-crf 0: lossless): decoded pixels equal the recorded ones. `fawam import-lerobot` reads this dataset back into
-an episode store.
+One mp4 per camera per file, episodes back to back, encoded with `{codec}`
+({VIDEO_NOTES[codec]}). `fawam import-lerobot` reads this dataset back into an episode store.
 """
 
 

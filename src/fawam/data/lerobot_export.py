@@ -14,15 +14,20 @@ import json
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from fawam.data import lerobot_format as fmt
 from fawam.data.lerobot_card import dataset_card
 from fawam.data.store import EpisodeStore, load_episode, read_meta
-from fawam.data.video import VIDEO_CODEC
 from fawam.files import atomic_dir, to_jsonable
 
+# codec -> (pixel format, encoder options). libx264rgb crf 0 is the store's own lossless encoding;
+# libx264 (yuv420p, crf 18) is what every player and LeRobot's `h264` option use: about 4x smaller,
+# lossy at sharp colour edges (chroma subsampling; README gives the measured error).
+CODECS = {"libx264rgb": ("rgb24", {"crf": "0", "preset": "ultrafast"}),
+          "libx264": ("yuv420p", {"crf": "18", "preset": "veryfast"})}
 DROP_META = ("files", "streams", "meta_sha256", "schema_version", "created_utc", "store_streams")  # rewritten on import
 
 
@@ -36,6 +41,8 @@ class ExportLerobotCommand:
         "help": "start a new data parquet file past this size"})
     video_files_size_mb: int = field(default=fmt.VIDEO_FILES_SIZE_MB, metadata={
         "help": "start a new mp4 file past this size"})
+    video_codec: Literal["libx264rgb", "libx264"] = field(default="libx264rgb", metadata={
+        "help": "libx264rgb: lossless RGB H.264 (exact round trip); libx264: yuv420p crf 18 (smaller, lossy)"})
 
 
 def wrench_blocks(frame_t: np.ndarray, wrench_t: np.ndarray, wrench_hz: float, slots: int):
@@ -64,8 +71,8 @@ def _block(values: np.ndarray, start: np.ndarray, count: np.ndarray, slots: int)
 class _Videos:
     """One lossless encoder per camera; a new file once the current one passes the size limit."""
 
-    def __init__(self, root: Path, fps: int, limit_mb: int):
-        self.root, self.fps, self.limit_b = root, fps, limit_mb * 1e6
+    def __init__(self, root: Path, fps: int, limit_mb: int, codec: str):
+        self.root, self.fps, self.limit_b, self.codec = root, fps, limit_mb * 1e6, codec
         self.open: dict[str, tuple] = {}          # key -> (container, stream, path, frames written)
         self.index: dict[str, int] = {}
 
@@ -84,14 +91,16 @@ class _Videos:
             path = self._path(key, i)
             path.parent.mkdir(parents=True, exist_ok=True)
             out = av.open(str(path), "w")
-            stream = out.add_stream(VIDEO_CODEC, rate=self.fps)
-            stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], "rgb24"
+            pix_fmt, options = CODECS[self.codec]
+            stream = out.add_stream(self.codec, rate=self.fps)
+            stream.width, stream.height, stream.pix_fmt = frames.shape[2], frames.shape[1], pix_fmt
             stream.time_base = Fraction(1, self.fps)
-            stream.options = {"crf": "0", "preset": "ultrafast"}
+            stream.options = dict(options)
             self.open[key] = (out, stream, path, 0)
         out, stream, path, n0 = self.open[key]
         for j, img in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24").reformat(
+                format=stream.pix_fmt)
             frame.pts, frame.time_base = n0 + j, Fraction(1, self.fps)
             for packet in stream.encode(frame):
                 out.mux(packet)
@@ -180,7 +189,7 @@ def _write(root: Path, paths: list, fps: int, cmd: ExportLerobotCommand) -> dict
     features: dict | None = None
     episodes, ep_stats, data_buf = [], [], []
     data_file, data_bytes, total = 0, 0, 0
-    videos = _Videos(root, fps, cmd.video_files_size_mb)
+    videos = _Videos(root, fps, cmd.video_files_size_mb, cmd.video_codec)
 
     def flush():
         if data_buf:
@@ -213,7 +222,7 @@ def _write(root: Path, paths: list, fps: int, cmd: ExportLerobotCommand) -> dict
             for key, arr in images.items():
                 row.update(videos.add(key, arr))
             stats = {k: fmt.feature_stats(v) for k, v in cols.items()}
-            stats.update({k: fmt.feature_stats(v[fmt.image_sample(len(v))], image=True) for k, v in images.items()})
+            stats.update({k: fmt.feature_stats(v, image=True) for k, v in images.items()})
             ep_stats.append(stats)
             row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
             row.update({f"stats/{k}/{s}": np.asarray(v).tolist() for k, d in stats.items() for s, v in d.items()})
@@ -238,6 +247,6 @@ def _write(root: Path, paths: list, fps: int, cmd: ExportLerobotCommand) -> dict
             "splits": {"train": f"0:{len(episodes)}"}, "data_path": fmt.DATA_PATH,
             "video_path": fmt.VIDEO_PATH if video_keys else None, "features": features}
     (root / fmt.INFO_PATH).write_text(json.dumps(info, indent=1))
-    (root / fmt.CARD_PATH).write_text(dataset_card(info, instructions, paths))
+    (root / fmt.CARD_PATH).write_text(dataset_card(info, instructions, paths, cmd.video_codec))
     return {"episodes": len(episodes), "frames": total, "tasks": len(instructions), "data_files": data_file + 1,
             "video_keys": video_keys}

@@ -163,22 +163,33 @@ def feature_stats(values: np.ndarray, image: bool = False) -> dict[str, np.ndarr
     [3, 1, 1]. Quantiles are exact here (LeRobot estimates them from histograms)."""
     n = len(values)
     if image:                                            # [N, H, W, 3] uint8
-        flat = values.reshape(-1, 3).astype(np.float64) / 255.0
+        out = _uint8_stats(values.reshape(-1, 3))
+        out = {k: (v / 255.0).reshape(3, 1, 1) for k, v in out.items()}
     else:
-        flat = np.asarray(values, dtype=np.float64).reshape(n * int(np.prod(values.shape[1:-1] or [1])), -1) \
-            if values.ndim > 1 else np.asarray(values, dtype=np.float64).reshape(-1, 1)
-    out = {"min": flat.min(0), "max": flat.max(0), "mean": flat.mean(0), "std": flat.std(0)}
-    out.update({f"q{int(round(q * 100)):02d}": np.quantile(flat, q, axis=0) for q in QUANTILES})
-    if image:
-        out = {k: v.reshape(3, 1, 1) for k, v in out.items()}
+        flat = np.asarray(values, dtype=np.float64)
+        flat = flat.reshape(n * int(np.prod(values.shape[1:-1] or [1])), -1) if flat.ndim > 1 else flat.reshape(-1, 1)
+        out = {"min": flat.min(0), "max": flat.max(0), "mean": flat.mean(0), "std": flat.std(0)}
+        out.update({f"q{int(round(q * 100)):02d}": np.quantile(flat, q, axis=0) for q in QUANTILES})
     out["count"] = np.array([n])
     return out
 
 
-def image_sample(num_frames: int, most: int = 100) -> np.ndarray:
-    """Frames whose pixels enter an image feature's statistics: evenly spaced, at most `most` (LeRobot
-    samples an episode's images too; all pixels of 100 frames are plenty for per-channel values)."""
-    return np.unique(np.linspace(0, num_frames - 1, min(num_frames, most)).round().astype(int))
+def _uint8_stats(pixels: np.ndarray) -> dict[str, np.ndarray]:
+    """The statistics of [P, C] uint8 columns from their 256-bin histograms: the same numbers as on
+    the sorted values (np.quantile's linear interpolation included), without sorting millions of pixels."""
+    levels = np.arange(256, dtype=np.float64)
+    hist = np.stack([np.bincount(pixels[:, c], minlength=256) for c in range(pixels.shape[1])]).astype(np.float64)
+    total = hist.sum(1)
+    mean = hist @ levels / total
+    out = {"min": levels[(hist > 0).argmax(1)], "max": 255 - levels[(hist[:, ::-1] > 0).argmax(1)], "mean": mean,
+           "std": np.sqrt(np.maximum(hist @ levels ** 2 / total - mean ** 2, 0.0))}
+    cum = np.cumsum(hist, axis=1)
+    for q in QUANTILES:
+        pos = q * (total - 1)                              # index into the sorted values
+        lo = np.array([np.searchsorted(c, np.floor(p), side="right") for c, p in zip(cum, pos)], dtype=np.float64)
+        hi = np.array([np.searchsorted(c, np.floor(p) + 1, side="right") for c, p in zip(cum, pos)], dtype=np.float64)
+        out[f"q{int(round(q * 100)):02d}"] = lo + (pos - np.floor(pos)) * (np.minimum(hi, 255) - lo)
+    return out
 
 
 def stats_json(stats: dict[str, dict[str, np.ndarray]]) -> dict:
