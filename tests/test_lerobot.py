@@ -252,6 +252,12 @@ def test_the_commands_refuse_what_they_cannot_do_faithfully(exported, tmp_path, 
     assert "v2.1" in capsys.readouterr().err
     assert main(["import-lerobot", str(exported / "ds"), "--out", str(tmp_path / "x"), "--wrench-key", "nope"]) == 2
     assert "no feature 'nope'" in capsys.readouterr().err
+    assert main(["import-lerobot", str(exported / "ds"), "--out", str(tmp_path / "x"),
+                 "--state-key", "observation.state", "action"]) == 2
+    assert "gives 18 values" in capsys.readouterr().err
+    assert main(["import-lerobot", str(exported / "ds"), "--out", str(tmp_path / "x"), "--task", "fold_laundry"]) == 2
+    assert "not one of fawam's tasks" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()                        # refused before anything was written
 
 
 @pytest.mark.parametrize("name", ["ds", "split"])

@@ -28,7 +28,9 @@ from fawam.data import lerobot_format as fmt
 from fawam.data.lerobot_export import DROP_META
 from fawam.data.store import EpisodeExistsError, EpisodeStore, write_episode
 from fawam.signal import WrenchFilter
-from fawam.suite import WRENCH_HZ
+from fawam.suite import TASK_NAMES, WRENCH_HZ
+
+PROPRIO_DIM, POSE_DIM = 12, 6                # what fawam's models read
 
 
 @dataclass
@@ -113,6 +115,10 @@ def _wrench_foreign(values: np.ndarray, t: np.ndarray, fps: int, cmd: ImportLero
 
 
 def import_lerobot(cmd: ImportLerobotCommand) -> dict:
+    """Write every episode of the dataset into the store `cmd.out`; refuses before writing anything
+    when the mapping cannot give fawam's streams (missing keys, wrong sizes, an unknown task)."""
+    import pyarrow as pa
+
     root = Path(cmd.dataset)
     if not (root / fmt.INFO_PATH).is_file():
         raise FileNotFoundError(f"{root}: no {fmt.INFO_PATH} (not a LeRobot dataset)")
@@ -124,8 +130,13 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
     for key in (cmd.wrench_key, cmd.action_key, *cmd.state_key):
         if key not in feats:
             raise ValueError(f"{root}: no feature {key!r}; it has {sorted(feats)}")
-    import pyarrow as pa
-
+    state_dim = sum(int(np.prod(feats[k]["shape"])) for k in cmd.state_key)
+    if state_dim != PROPRIO_DIM or int(np.prod(feats[cmd.action_key]["shape"])) != POSE_DIM:
+        raise ValueError(f"--state-key {list(cmd.state_key)} gives {state_dim} values and --action-key "
+                         f"{cmd.action_key!r} {feats[cmd.action_key]['shape']}; fawam's proprio is {PROPRIO_DIM} "
+                         f"(wrist pose + rates) and its action the {POSE_DIM}-D target pose")
+    if cmd.task is not None and cmd.task not in TASK_NAMES:
+        raise ValueError(f"--task {cmd.task!r} is not one of fawam's tasks {list(TASK_NAMES)}")
     cameras = _cameras(cmd, info)
     tasks = fmt.read_tasks(root / fmt.TASKS_PATH)
     episodes = fmt.read_parquet_dir(root / "meta/episodes").to_pylist()
@@ -137,12 +148,12 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
         rows = data.filter(pa.array(ep_col == e))
         order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
         cols = {k: fmt.column_array(rows, k, tuple(f["shape"]), f["dtype"])[order]
-                for k, f in feats.items() if f["dtype"] not in ("video", "image") and k in rows.column_names}
+                for k, f in feats.items() if f["dtype"] not in ("video", "image", "string") and k in rows.column_names}
         episode = _episode(cmd, root, info, row, cols, cameras, tasks, per_task)
         try:
             written.append(write_episode(cmd.out, episode))
-        except EpisodeExistsError as e:
-            raise ValueError(f"{e}; import into a store that does not hold these episodes yet") from e
+        except EpisodeExistsError as err:
+            raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
     return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras.values())}
 
 
