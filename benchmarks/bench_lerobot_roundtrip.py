@@ -2,8 +2,9 @@
 
 A synthetic store (tests/synthetic_store.py: 2 tasks x seeds 0, 1, 2, 9, 40 frames) is exported with
 `fawam export-lerobot` and imported back with `fawam import-lerobot`; stages 0-2 of the tiny preset
-are trained a few steps on each copy with `fawam train`, then `fawam train --evaluate` measures
-the held-out losses (seed 9 of each task). Prints both reports side by side and the largest
+are trained a few steps on each copy with `fawam train` (its held-out loss at the last step is
+kept), then `fawam train --evaluate` measures the held-out decoder and world-model errors (seed 9 of
+each task). Prints both reports side by side and the largest
 difference; the round trip is exact, so the runs are too (same seeds, one thread).
 
     PYTHONPATH=src python benchmarks/bench_lerobot_roundtrip.py [--steps 20] [--out /tmp/lerobot_bench]
@@ -12,6 +13,7 @@ difference; the round trip is exact, so the runs are too (same seeds, one thread
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shutil
 import sys
@@ -26,18 +28,27 @@ from fawam.cli import main  # noqa: E402
 from synthetic_store import write_synthetic_store  # noqa: E402
 
 
+def final_val_loss(stage_dir: Path) -> float:
+    """The held-out loss the trainer logged at its last step (metrics.csv's val_loss column)."""
+    with open(stage_dir / "metrics.csv") as f:
+        return float(list(csv.DictReader(f))[-1]["val_loss"])
+
+
 def train_and_evaluate(data: Path, run: Path, steps: int) -> dict:
     common = ["--preset", "tiny", "--data", str(data), "--out", str(run), "--no-progress", "--threads", "1"]
     for stage in ("ae", "video", "action"):
         assert main(["train", "--stage", stage, *common, "--steps", str(steps), "--eval-every", "0"]) == 0
     out = run / "eval.json"
     assert main(["train", "--evaluate", *common, "--eval-windows", "48", "--eval-pngs", "0", "--eval-out", str(out)]) == 0
-    return json.loads(out.read_text())
+    report = json.loads(out.read_text())
+    report["val_loss"] = {stage: final_val_loss(run / stage) for stage in ("ae", "video", "action")}
+    return report
 
 
 def numbers(report: dict) -> dict[str, float]:
     dec, wm = report["decoder"], report["world_model"]
-    out = {"action_mse_mean": float(np.mean(dec["action_mse_per_dim"])),
+    out = {f"{stage}_val_loss": v for stage, v in report["val_loss"].items()}
+    out |= {"action_mse_mean": float(np.mean(dec["action_mse_per_dim"])),
            "wrench_mse_mean": float(np.mean(dec["wrench_mse_per_dim"]))}
     for k, v in wm.items():
         if isinstance(v, dict) and "model_mse" in v:

@@ -38,9 +38,10 @@ configs:
 # FAWAM episodes (LeRobot {info['codebase_version']})
 
 {info['total_episodes']} episodes, {info['total_frames']} frames at {fps} Hz, exported from a fawam
-episode store by `fawam export-lerobot` (fawam {meta.get('provenance', {}).get('fawam_version', '?')},
-commit {meta.get('provenance', {}).get('git_commit')}). Robot: `{info['robot_type']}`, a simulated
-floating 6-DoF tool under Cartesian impedance control (MuJoCo).
+episode store by `fawam export-lerobot` (the first episode was recorded with fawam
+{meta.get('provenance', {}).get('fawam_version', '?')} at commit {meta.get('provenance', {}).get('git_commit')}; each
+episode's own provenance is in its `fawam/meta`). Robot: `{info['robot_type']}`, a simulated floating
+6-DoF tool under Cartesian impedance control (MuJoCo).
 
 Tasks (instructions, `meta/tasks.parquet`):
 {tasks}

@@ -76,7 +76,8 @@ def feature_names(key: str, shape: tuple) -> list | None:
     if key == "action" and list(shape) == [6]:
         return list(POSE_NAMES)
     if key.startswith("observation.wrench") and len(shape) == 2 and shape[1] == 6:
-        return {"samples": [f"t-{shape[0] - 1 - i}" for i in range(shape[0])], "axes": list(WRENCH_NAMES)}
+        return {"samples": [f"t-{shape[0] - 1 - i}" if i < shape[0] - 1 else "t" for i in range(shape[0])],
+                "axes": list(WRENCH_NAMES)}
     if len(shape) == 1 and shape[0] > 1:
         return [f"{key.rsplit('.', 1)[-1]}_{i}" for i in range(shape[0])]
     return None
