@@ -23,7 +23,8 @@ from test_policy import make_obs, make_policy, save_policy
 
 from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer, OutOfRangeError, Stats
 from fawam.policies.checkpoint import FORMAT, CheckpointDamagedError, load_modules
-from fawam.policies.fawam_policy import FawamPolicy, NonFiniteOutputError, build_models
+from fawam.policies.fawam_policy import FawamPolicy, build_models
+from fawam.policies.observation import NonFiniteOutputError
 from fawam.runtime.safety import SafetyConfig, SafetyLayer, Sample, check_chunk
 from fawam.sim.env import ContactTaskEnv
 

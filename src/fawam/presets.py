@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING
 from fawam.data.windows import WindowConfig
 
 if TYPE_CHECKING:   # the model configs live beside their torch modules; imported where built
-    from fawam.models import ActionDiTConfig, AutoencoderConfig, VideoDiTConfig
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, VideoDiTConfig, VlaConfig
 
 PRESET_NAMES = ("tiny", "small", "paper")
 
@@ -186,9 +186,67 @@ def model_preset(name: str) -> ModelPreset:
     return get_preset(MODEL_PRESETS, name)()
 
 
-# ---- training stages 0-2 ------------------------------------------------------------------------
+# ---- baselines: the pi-style VLA (fawam.models.vla) ---------------------------------------------
 
-STAGES = ("ae", "video", "action")
+@dataclass
+class VlaPreset:
+    """A VLA baseline's model: the stage-0 autoencoder it reads latents from, and the VLA."""
+
+    image_hw: tuple
+    autoencoder: AutoencoderConfig
+    vla: VlaConfig
+
+    def __post_init__(self):
+        ds = 2 ** len(self.autoencoder.channels)
+        h, w = self.image_hw
+        if h % ds or w % ds or tuple(self.vla.latent_hw) != (h // ds, w // ds):
+            raise ValueError(f"vla.latent_hw {tuple(self.vla.latent_hw)} does not fit image_hw {self.image_hw} "
+                             f"at the autoencoder's {ds}x downsampling")
+        if self.vla.latent_channels != self.autoencoder.latent_channels:
+            raise ValueError(f"vla.latent_channels {self.vla.latent_channels} != autoencoder.latent_channels "
+                             f"{self.autoencoder.latent_channels}")
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d):
+        from fawam.models import AutoencoderConfig, VlaConfig
+
+        ae = dict(d["autoencoder"], channels=tuple(d["autoencoder"]["channels"]))
+        vla = dict(d["vla"], latent_hw=tuple(d["vla"]["latent_hw"]))
+        return cls(image_hw=tuple(d["image_hw"]), autoencoder=AutoencoderConfig(**ae), vla=VlaConfig(**vla))
+
+
+# Prefix and expert sizes: the prefix as wide and deep as FAWAM's video DiT, the expert as its
+# action decoder, so the baseline has about FAWAM's trainable parameters (README, Baselines).
+VLA_SIZES = {
+    "tiny": dict(prefix_dim=64, prefix_depth=3, prefix_heads=2, hidden_dim=64, depth=3, num_heads=2,
+                 force_hidden_dim=64),
+    "small": dict(prefix_dim=192, prefix_depth=6, prefix_heads=3, hidden_dim=96, depth=6, num_heads=2,
+                  force_hidden_dim=256),
+    "paper": dict(prefix_dim=1024, prefix_depth=28, prefix_heads=16, hidden_dim=512, depth=28, num_heads=8,
+                  patch_size=2, force_hidden_dim=256),
+}
+
+
+def vla_preset(name: str, force: str, windows: WindowConfig) -> VlaPreset:
+    """The VLA of preset `name` for the windows: FAWAM's autoencoder, image size, views, tasks,
+    vocabulary, chunk and wrench window, with the VLA_SIZES widths."""
+    from fawam.models import VlaConfig
+
+    m = model_preset(name)
+    sizes = {"patch_size": m.video.patch_size, **get_preset(VLA_SIZES, name)}
+    vla = VlaConfig(force=force, num_views=len(windows.cameras), latent_channels=m.autoencoder.latent_channels,
+                    latent_hw=tuple(m.video.latent_hw), num_tasks=len(windows.tasks), vocab_size=m.video.vocab_size,
+                    instruction_len=windows.instruction_len, chunk_len=windows.chunk_len,
+                    wrench_window=windows.wrench_window, **sizes)
+    return VlaPreset(image_hw=m.image_hw, autoencoder=m.autoencoder, vla=vla)
+
+
+# ---- training stages 0-2 and the VLA baselines ------------------------------------------------------------------------
+
+STAGES = ("ae", "video", "action", "vla")
 MIXED_PRECISION = ("no", "bf16", "fp16")
 
 
@@ -290,6 +348,7 @@ class TrainPreset:
     ae: StageConfig = field(default_factory=StageConfig)
     video: StageConfig = field(default_factory=StageConfig)
     action: StageConfig = field(default_factory=StageConfig)
+    vla: StageConfig = field(default_factory=StageConfig)   # the VLA baselines: the action stage's budget
     action_steps: int = 10            # Euler steps of the action decoder per chunk (sampling)
     video_steps: int = 10             # Euler steps when the world model's future is decoded (evaluation)
 
@@ -308,6 +367,7 @@ TRAIN_PRESETS = {
                        log_every=1, ckpt_every=10, ae_frame_stride=2),
         video=StageConfig(steps=30, batch_size=8, lr=1e-3, warmup_steps=5, log_every=1, ckpt_every=10),
         action=StageConfig(steps=30, batch_size=8, lr=1e-3, warmup_steps=5, log_every=1, ckpt_every=10),
+        vla=StageConfig(steps=30, batch_size=8, lr=1e-3, warmup_steps=5, log_every=1, ckpt_every=10),
         action_steps=4, video_steps=4),
     # Sized from benchmarks/bench_train.py on the shared 2-core machine (one process, one thread:
     # autoencoder ~29 images/s, video ~34 samples/s, action ~66 samples/s). Measured with
@@ -320,12 +380,15 @@ TRAIN_PRESETS = {
                           eval_every=300),
         action=StageConfig(steps=1500, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
                            eval_every=250),
+        vla=StageConfig(steps=1500, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
+                        eval_every=250),
         action_steps=10, video_steps=10),
     "paper": TrainPreset(
         ae=StageConfig(steps=30_000, batch_size=64, lr=1e-3, warmup_steps=1000, betas=(0.9, 0.999), weight_decay=0.0,
                        mixed_precision="bf16", log_every=50, ckpt_every=1000),
         video=StageConfig(lr=3e-5, **_PAPER_STAGE),
         action=StageConfig(lr=1.5e-4, **_PAPER_STAGE),
+        vla=StageConfig(lr=1.5e-4, **_PAPER_STAGE),
         action_steps=10, video_steps=10),
 }
 

@@ -21,14 +21,13 @@ Sampling is seeded (`reset(seed)`): the same checkpoint, seed and observations g
 Refused with a ValueError naming the input: a malformed observation; images that are neither
 uint8 nor float in [0, 1]; a wrench or proprio value more than `input_limit_scales` training
 scales from the training centre (Normalizer.check_plausible); a task the checkpoint was not
-trained on (its `instructions`). A chunk that comes out non-finite anyway raises
-`NonFiniteOutputError`: a NaN chunk is never returned.
+trained on (its `instructions`); the checks are fawam.policies.observation's. A chunk that comes
+out non-finite anyway raises `NonFiniteOutputError`: a NaN chunk is never returned.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -39,15 +38,8 @@ from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer
 from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
+from fawam.policies.observation import PROPRIO_DIM, check_instructions, check_observation, require_finite
 from fawam.presets import ModelPreset
-
-OBS_KEYS = ("images", "wrench", "proprio", "instruction")
-PROPRIO_DIM = 12
-
-
-class NonFiniteOutputError(ValueError):
-    """The networks produced NaN or inf for an accepted observation; the chunk is not returned."""
-
 
 def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
     """The data windows must match the model sizes; raise ValueError naming the fields."""
@@ -65,34 +57,6 @@ def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
     if preset.action.proprio_dim != PROPRIO_DIM or preset.action.action_dim != 6:
         raise ValueError(f"the action decoder must take proprio [{PROPRIO_DIM}] and output 6-D actions, "
                          f"got proprio_dim {preset.action.proprio_dim}, action_dim {preset.action.action_dim}")
-
-
-def check_instructions(instructions: dict, tasks: tuple) -> None:
-    """The trained tasks (the instructions' keys) must be non-empty and in the task vocabulary."""
-    if not instructions:
-        raise ValueError("the policy records no trained task (instructions is empty): it cannot name a task id")
-    unknown = sorted(set(instructions) - set(tasks))
-    if unknown:
-        raise ValueError(f"instructions name task(s) {unknown} outside the task vocabulary {list(tasks)}")
-
-
-def check_image(img: np.ndarray, camera: str) -> np.ndarray:
-    """uint8 [0, 255] or float in [0, 1]; any other dtype (int64, bool) has no agreed scale."""
-    if img.dtype == np.uint8:
-        return img
-    if img.dtype.kind != "f":
-        raise ValueError(f"obs['images'][{camera!r}] has dtype {img.dtype}; give uint8 [0, 255] or float in [0, 1]")
-    if img.min() < 0 or img.max() > 1:
-        raise ValueError(f"obs['images'][{camera!r}] is float outside [0, 1] (give uint8 or [0, 1] floats)")
-    return img
-
-
-def require_finite(chunk: np.ndarray | None, what: str) -> np.ndarray | None:
-    if chunk is not None and not np.all(np.isfinite(chunk)):
-        steps = sorted({int(i) for i in np.argwhere(~np.isfinite(chunk))[:, 0]})
-        raise NonFiniteOutputError(f"FawamPolicy: the {what} contains NaN or inf (at steps {steps[:8]}); "
-                                   "it is not returned")
-    return chunk
 
 
 def build_models(preset: ModelPreset) -> dict[str, torch.nn.Module]:
@@ -127,7 +91,6 @@ class FawamPolicy:
                 raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
         self.preset, self.windows, self.normalizer = preset, windows, normalizer
         self.instructions = dict(instructions)
-        self._task_of = {v: k for k, v in self.instructions.items()}
         self.input_limit_scales = float(input_limit_scales)
         self.device = torch.device(device)
         self.autoencoder = models["autoencoder"].to(self.device).eval()
@@ -172,55 +135,6 @@ class FawamPolicy:
         self._memory: deque = deque(maxlen=self.windows.memory_frames)
         self._generator = torch.Generator(device="cpu").manual_seed(self.seed)
 
-    # ---- input checks --------------------------------------------------------------------------
-
-    def _array(self, value, key: str, shape: tuple) -> np.ndarray:
-        arr = np.asarray(value)
-        if arr.dtype == object or arr.dtype.kind not in "biuf":
-            raise ValueError(f"obs[{key}] must be a numeric array, got dtype {arr.dtype}")
-        if tuple(arr.shape) != tuple(shape):
-            raise ValueError(f"obs[{key}] has shape {tuple(arr.shape)}, expected {tuple(shape)}")
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-            raise ValueError(f"obs[{key}] contains NaN or inf")
-        return arr
-
-    def check_observation(self, obs) -> dict:
-        """Validate an observation; return the arrays. Errors name the offending key."""
-        if not isinstance(obs, Mapping):
-            raise ValueError(f"the observation must be a dict with keys {list(OBS_KEYS)}, got {type(obs).__name__}")
-        missing = [k for k in OBS_KEYS if k not in obs]
-        if missing:
-            raise ValueError(f"the observation is missing key(s) {missing} (needs {list(OBS_KEYS)})")
-        images = obs["images"]
-        if not isinstance(images, Mapping):
-            raise ValueError(f"obs['images'] must be a dict camera -> [H, W, 3] image, got {type(images).__name__}")
-        cams = [c for c in self.windows.cameras if c not in images]
-        if cams:
-            raise ValueError(f"obs['images'] is missing camera(s) {cams} (needs {list(self.windows.cameras)})")
-        H, W = self.preset.image_hw
-        out = {"images": {}}
-        for c in self.windows.cameras:
-            out["images"][c] = check_image(self._array(images[c], f"'images'][{c!r}", (H, W, 3)), c)
-        out["wrench"] = self._array(obs["wrench"], "'wrench'", (self.windows.wrench_window, 6))
-        out["proprio"] = self._array(obs["proprio"], "'proprio'", (PROPRIO_DIM,))
-        for key in ("wrench", "proprio"):
-            self.normalizer.check_plausible(key, out[key], self.input_limit_scales, f"obs[{key!r}]")
-        instr = obs["instruction"]
-        if not isinstance(instr, str) or not instr.strip():
-            raise ValueError(f"obs['instruction'] must be a non-empty string, got {instr!r}")
-        task = obs.get("task")
-        if isinstance(task, str) and not task:
-            task = None
-        if task is not None and not (isinstance(task, str) and task in self.instructions):
-            raise ValueError(f"obs['task'] {task!r} is not a task this policy was trained on "
-                             f"({sorted(self.instructions)})")
-        task = task or self._task_of.get(instr)
-        if task is None:
-            raise ValueError(f"obs['instruction'] {instr!r} is not one this policy was trained on "
-                             f"({sorted(self._task_of)}); pass obs['task'] to name the task")
-        out["instruction"], out["task"] = instr, task
-        return out
-
     # ---- inference -----------------------------------------------------------------------------
 
     @torch.inference_mode()
@@ -232,7 +146,8 @@ class FawamPolicy:
 
     @torch.inference_mode()
     def predict_chunk(self, obs) -> tuple[np.ndarray, np.ndarray | None]:
-        o = self.check_observation(obs)
+        o = check_observation(obs, self.windows.cameras, self.preset.image_hw, self.windows.wrench_window,
+                              self.normalizer, self.input_limit_scales, self.instructions)
         n = self.normalizer
         self._memory.append(self.encode_images(o["images"]))
         frames = list(self._memory)

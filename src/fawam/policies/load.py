@@ -2,7 +2,9 @@
 
     scripted:<mode>     the task's scripted expert run open loop (fawam.policies.scripted); mode in
                         fawam.sim.experts.EXPERT_MODES, `scripted` alone meaning scripted:noisy
-    <directory>         a FawamPolicy checkpoint (fawam.policies.fawam_policy)
+    <directory>         a checkpoint, by its config's stage: "vla" a VlaPolicy (the baselines,
+                        fawam.policies.vla_policy), else a FawamPolicy (fawam.policies.fawam_policy;
+                        GE-Act is a FAWAM checkpoint with every force part off)
 
     policy = load_policy("scripted:noisy", env)
     loop.run(seed=seed)          # the loop resets the policy with the episode seed
@@ -14,7 +16,7 @@ from pathlib import Path
 
 from fawam.policies.scripted import SCRIPTED_PREFIX
 
-_CHECKPOINTS: dict = {}   # one FawamPolicy per checkpoint and process: loading it costs seconds
+_CHECKPOINTS: dict = {}   # one policy per checkpoint and process: loading it costs seconds
 
 
 def parse_policy_spec(spec: str) -> tuple[str, str]:
@@ -40,9 +42,13 @@ def load_policy(spec: str, env):
     if not Path(arg).is_dir():
         raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
     if arg not in _CHECKPOINTS:
-        from fawam.policies.fawam_policy import FawamPolicy
+        from fawam.policies.checkpoint import read_config
 
-        _CHECKPOINTS[arg] = FawamPolicy.from_pretrained(arg)
+        if read_config(arg).get("stage") == "vla":
+            from fawam.policies.vla_policy import VlaPolicy as cls
+        else:
+            from fawam.policies.fawam_policy import FawamPolicy as cls
+        _CHECKPOINTS[arg] = cls.from_pretrained(arg)
     return _CHECKPOINTS[arg]
 
 

@@ -5,6 +5,7 @@
                   step-indexed global and balanced batches
     stages.py     what each of stages 0-2 builds, trains, freezes and saves
     residual.py   stage 3: the residual corrector on intervention episodes
+    vla.py        the VLA baselines (pi0.5-, ForceVLA-, TA-VLA-style) on stage 0's latents
     trainer.py    the loop: accelerate, checkpoints, resume, progress bar, metrics.csv
     evaluate.py   held-out metrics of a trained run (world model vs copy-last, action/wrench MSE)
     command.py    `fawam train ...`: its options (fields of TrainCommand) and the dispatch

@@ -3,10 +3,14 @@
     fawam train --stage ae       --preset small --data data/demos --out runs/small
     fawam train --stage video    --preset small --data data/demos --out runs/small
     fawam train --stage action   --preset small --data data/demos --out runs/small
+    fawam train --stage vla --vla-force forcevla --preset small --out runs/small   # a baseline
     fawam train --stage residual --preset small --out runs/small             # the corrector (stage 3)
     fawam train --stage residual --variant res_only --out runs/small         # Table 2's "Res" row
     fawam train --evaluate       --preset small --data data/demos --out runs/small   # held-out metrics
 
+The VLA baselines (pi0.5-style `none`, ForceVLA-style `forcevla`, TA-VLA-style `tavla`) read stage
+0's checkpoint and write <out>/vla_<force>/. GE-Act, the vision-only FAWAM, is the action stage
+with every force part off: --no-force-obs --no-wrench-pred (--run-name ge_act), run without a corrector.
 Stage k reads stage k-1's checkpoint from <out>/<previous stage>/final (or --init) and writes
 <out>/<stage or --run-name>/. Ablations of the decoder share stages 0-1:
     fawam train --stage action --preset small --out runs/small --no-force-obs --run-name action_no_obs
@@ -34,13 +38,14 @@ def _help(text: str, **more) -> dict:
 
 @dataclass
 class TrainCommand:
-    stage: Literal["ae", "video", "action", "residual"] | None = field(default=None, metadata=_help(
-        "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector)"))
+    stage: Literal["ae", "video", "action", "residual", "vla"] | None = field(default=None, metadata=_help(
+        "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector), vla (the baselines)"))
     preset: Literal["tiny", "small", "paper"] = "small"
     data: str = field(default="data/demos", metadata=_help("episode store of the demonstrations"))
     out: str | None = field(default=None, metadata=_help("run root (default runs/<preset>)"))
     run_name: str | None = field(default=None, metadata=_help(
-        "directory of this stage under --out (default: the stage name; residual_res_only for that variant)"))
+        "directory of this stage under --out (default: the stage name; residual_res_only for that variant; "
+        "vla_<force> for the VLA)"))
     init: str | None = field(default=None, metadata=_help(
         "the previous stage's checkpoint (default <out>/<previous stage>/final)"))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help("train on these tasks only (default: all)"))
@@ -51,6 +56,9 @@ class TrainCommand:
         "predict the wrench chunk ('Pre'; --no-wrench-pred: actions only)", flag="wrench-pred"))
     action_repr: Literal["delta", "absolute"] | None = field(default=None, metadata=_help(
         "action representation (default: the preset's, delta)"))
+    vla_force: Literal["none", "forcevla", "tavla"] = field(default="none", metadata=_help(
+        "stage vla: none (pi0.5-style, vision only), forcevla (F/T token fused by a mixture of experts), "
+        "tavla (F/T history token + joint wrench prediction)"))
     intervention_data: tuple[str, ...] = field(default=("data/interventions",), metadata=_help(
         "stage 3: intervention episode store(s)"))
     variant: Literal["full", "res_only"] = field(default="full", metadata=_help(
@@ -94,7 +102,7 @@ def run(cmd: TrainCommand, overrides: dict) -> dict:
 
     opts = RunOptions(stage=cmd.stage or "action", preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
                       tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
-                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr,
+                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr, vla_force=cmd.vla_force,
                       max_episodes_per_task=cmd.max_episodes_per_task,
                       overrides=_overrides(StageConfig, overrides))
     if cmd.evaluate:
@@ -107,10 +115,11 @@ def run(cmd: TrainCommand, overrides: dict) -> dict:
 
     from fawam.train.stages import build_stage
     from fawam.train.trainer import run_stage
+    from fawam.train.vla import vla_stage
 
     interval = 0.5 if sys.stderr.isatty() else 30.0
     progress = (lambda it: tqdm(it, desc="episodes", leave=False, mininterval=interval)) if cmd.progress else None
-    stage = build_stage(opts, progress)
+    stage = (vla_stage if opts.stage == "vla" else build_stage)(opts, progress)
     return run_stage(stage, opts.run_dir, resume=cmd.resume == "auto", progress=cmd.progress,
                      wandb_project=cmd.wandb)
 

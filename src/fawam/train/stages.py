@@ -7,6 +7,7 @@
     action  stage 2: the video DiT frozen (no grad, eval mode, not in the optimiser); the
             force-envisioned decoder trained with L_action + lambda_F L_force on the video
             model's per-block hidden states (future frames at noise, as at inference)
+    vla     the baselines (fawam.train.vla): a pi-style VLA on stage 0's latents, no world model
 
 A stage gives the trainer: the module to optimise (`train_module`, whose forward returns the
 loss dict, so DDP sees a forward), the module saved under its prefix, the frozen modules saved
@@ -124,17 +125,19 @@ class RunOptions:
     data: str
     out: str
     tasks: tuple | None = None
-    run_name: str | None = None       # directory under `out` (default: the stage name)
+    run_name: str | None = None       # directory under `out` (default: the stage name; vla_<force>)
     init: str | None = None           # the previous stage's checkpoint (default: <out>/<prev>/final)
     use_force_obs: bool = True        # ablation "Obs"
     predict_wrench: bool = True       # ablation "Pre"
     action_repr: str | None = None    # override WindowConfig.action_repr
+    vla_force: str = "none"           # the VLA baseline's variant (fawam.models.vla.FORCE_VARIANTS)
     max_episodes_per_task: int | None = None
     overrides: dict = field(default_factory=dict)   # StageConfig field -> value
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.out) / (self.run_name or self.stage)
+        default = f"vla_{self.vla_force}" if self.stage == "vla" else self.stage
+        return Path(self.out) / (self.run_name or default)
 
 
 def resolve(opts: RunOptions):
@@ -254,7 +257,8 @@ def build_stage(opts: RunOptions, progress=None) -> Stage:
         return _video_stage(opts, progress)
     if opts.stage == "action":
         return _action_stage(opts, progress)
-    raise ValueError(f"unknown stage {opts.stage!r}; valid: ae, video, action")
+    raise ValueError(f"unknown stage {opts.stage!r}; valid: ae, video, action (the VLA baselines' stage is "
+                     "fawam.train.vla.vla_stage)")
 
 
 def _ae_stage(opts, progress):

@@ -1,0 +1,67 @@
+"""The VLA baselines' stage (fawam.models.vla), on the one trainer:
+
+    fawam train --stage vla --vla-force none|forcevla|tavla --preset small --out runs/small
+
+It reads stage 0's autoencoder from <out>/ae/final (or --init) and its latent cache, as the video
+stage does: the VLA sees the same latents, windows, seeds, held-out split and normalisation as
+FAWAM, and trains with the action stage's budget (TrainPreset.vla). No world model is involved.
+The prefix reads the current frame only (the last memory frame of a window, frame t), as pi0
+does. The checkpoint (<out>/vla_<force>/final, config "stage": "vla") holds `autoencoder.*`
+(frozen) and `vla.*`; fawam.policies.vla_policy.VlaPolicy loads it.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from fawam.data.normalize import Normalizer
+from fawam.models import ConvAutoencoder, Vla
+from fawam.policies.checkpoint import weights_id
+from fawam.presets import vla_preset
+from fawam.train.data import LatentWindows, latent_stats, per_sample_draws, window_stats
+from fawam.train.stages import (Stage, _base_config, _episodes, _load_previous, encode_episode_fn, latent_cache,
+                                resolve)
+
+
+class VlaTrain(nn.Module):
+    def __init__(self, vla: Vla):
+        super().__init__()
+        self.model = vla
+
+    def forward(self, batch):
+        m = self.model
+        actions = batch["actions"]
+        alpha, noise = per_sample_draws(batch["seeds"], ["alpha", (m.config.chunk_len, m.config.z_dim)],
+                                        m.config.alpha_dist)
+        dev = actions.device
+        latents = batch["memory"][:, :, -1]                             # frame t of every view, [B, V, C, h, w]
+        return m.loss(actions, latents, batch["task_id"], batch["instr"], batch["proprio"], batch["wrench_window"],
+                      batch["future_wrench"], mask=batch["mask"], alpha=alpha.to(dev), noise=noise.to(dev))
+
+
+def vla_stage(opts, progress=None) -> Stage:
+    preset, windows, tp, cfg = resolve(opts)
+    model = vla_preset(opts.preset, opts.vla_force, windows)
+    train, held, skipped = _episodes(opts, windows)
+    ae = ConvAutoencoder(model.autoencoder)
+    src, _, _ = _load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
+    cache = latent_cache(opts, windows, ae)
+    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
+    normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
+    vocab = model.vla.vocab_size
+    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride)
+    for name, stats in window_stats(train_data.timelines, windows, cfg.anchor_stride * windows.latent_stride).items():
+        normalizer.add(name, stats)
+    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
+    torch.manual_seed(cfg.seed)
+    vla = Vla(model.vla)
+    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
+    config["model"] = model.to_dict()
+    config["sampling"] = {"action_steps": tp.action_steps}
+    config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
+    keys = ("loss", "action") + {"none": (), "forcevla": ("balance",), "tavla": ("force",)}[opts.vla_force]
+    n_params = sum(p.numel() for p in vla.parameters())
+    return Stage("vla", config, VlaTrain(vla), "vla", {"autoencoder": ae}, train_data, val_data, normalizer, cfg,
+                 keys, None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
+                              "heldout_episodes": len(held), "parameters": n_params, "vla_force": opts.vla_force})
