@@ -74,6 +74,13 @@ def test_top_one_routing_sends_each_token_to_its_best_expert_scaled_by_its_proba
             e = int(probs[b, n].argmax())
             np.testing.assert_allclose(out[b, n].detach(), (probs[b, n, e] * moe.experts[e](x[b, n])).detach(),
                                        atol=1e-6)
+    with torch.no_grad():
+        moe.router.bias.copy_(torch.tensor([0.0, 0.0, 100.0, 0.0]))       # expert 2 takes every token
+    out, balance = moe(x)
+    (out.sum() + balance).backward()
+    grads = [e.fc1.weight.grad for e in moe.experts]
+    assert all(g is not None for g in grads)                            # DDP needs a gradient for every expert
+    assert [bool(g.abs().sum() > 0) for g in grads] == [False, False, True, False]
 
 
 def test_the_load_balancing_loss_is_smallest_for_balanced_routing():
@@ -216,3 +223,22 @@ def test_a_trained_vla_runs_through_the_control_loop_on_a_sim_task(trained, forc
     for actions, wrench in policy.chunks:
         assert actions.shape == (8, 6) and np.isfinite(actions).all()
         assert (wrench is not None) == (force == "tavla")
+
+
+def test_the_small_vlas_have_about_fawams_trained_parameters():
+    from fawam.models import ActionDiT, VideoDiT
+    from fawam.presets import model_preset
+
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    fawam = model_preset("small")
+    reference = count(VideoDiT(fawam.video)) + count(ActionDiT(fawam.action))
+    for force in VARIANTS:
+        n = count(Vla(vla_preset("small", force, WINDOW_PRESETS["small"]).vla))
+        assert 0.8 < n / reference < 1.1, (force, n, reference)
+
+
+def test_the_vla_stage_names_the_missing_autoencoder_stage(tmp_path, capsys):
+    write_synthetic_store(tmp_path / "store", tasks=TASKS[:1], seeds=(0, 9), frames=20)
+    assert cli.main(["train", "--stage", "vla", "--preset", "tiny", "--data", str(tmp_path / "store"),
+                     "--out", str(tmp_path / "run"), "--no-progress", "--threads", "1"]) == 2
+    assert "needs the 'ae' stage's checkpoint" in capsys.readouterr().err

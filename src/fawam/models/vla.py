@@ -91,7 +91,9 @@ class VlaConfig:
 def load_balancing_loss(probs, expert_idx, num_experts):
     """Switch Transformer's auxiliary loss E * sum_e f_e * P_e (f_e: fraction of tokens routed to
     expert e, P_e: mean router probability of e). With confident routing it is E * sum_e f_e^2:
-    1 when every expert gets the same share, E when one expert gets every token."""
+    1 when every expert gets the same share, E when one expert gets every token. It is a product of
+    batch means, so under DDP each process's value (over its tokens, as Switch does per device)
+    differs slightly from the one-process value; the action loss does not."""
     probs = probs.reshape(-1, num_experts)
     share = F.one_hot(expert_idx.reshape(-1), num_experts).to(probs.dtype).mean(0)   # f_e, no gradient
     return num_experts * (share * probs.mean(0)).sum()
@@ -99,7 +101,8 @@ def load_balancing_loss(probs, expert_idx, num_experts):
 
 class TopOneMoE(nn.Module):
     """Each token goes to its router's top expert; the output is scaled by that expert's
-    probability so the router gets a gradient (Switch Transformer)."""
+    probability so the router gets a gradient (Switch Transformer). Every expert runs, on its
+    tokens or on none, so each gets a (zero) gradient every step, as DDP requires."""
 
     def __init__(self, dim, hidden_dim, num_experts):
         super().__init__()
@@ -113,8 +116,7 @@ class TopOneMoE(nn.Module):
         out = torch.zeros_like(x)
         for e, expert in enumerate(self.experts):
             sel = top_i == e
-            if sel.any():
-                out[sel] = expert(x[sel]) * top_p[sel].unsqueeze(-1)
+            out[sel] = expert(x[sel]) * top_p[sel].unsqueeze(-1)
         return out, load_balancing_loss(probs, top_i, self.num_experts)
 
 
