@@ -186,7 +186,7 @@ def model_preset(name: str) -> ModelPreset:
     return get_preset(MODEL_PRESETS, name)()
 
 
-# ---- baselines: the pi-style VLA (fawam.models.vla) ---------------------------------------------
+# ---- baselines: the pi-style VLA (fawam.models.vla) --------------------------------------------
 
 @dataclass
 class VlaPreset:
@@ -244,7 +244,7 @@ def vla_preset(name: str, force: str, windows: WindowConfig) -> VlaPreset:
     return VlaPreset(image_hw=m.image_hw, autoencoder=m.autoencoder, vla=vla)
 
 
-# ---- training stages 0-2 and the VLA baselines ------------------------------------------------------------------------
+# ---- training stages 0-2 and the VLA baselines -------------------------------------------------
 
 STAGES = ("ae", "video", "action", "vla")
 MIXED_PRECISION = ("no", "bf16", "fp16")

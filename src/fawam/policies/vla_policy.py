@@ -103,10 +103,11 @@ class VlaPolicy:
         latents = normalize_latents(n, self.autoencoder.encode(x.permute(0, 3, 1, 2).to(dev)))[None]   # [1, V, C, h, w]
         task_id = torch.tensor([self.windows.tasks.index(o["task"])], device=dev)
         instr = torch.as_tensor(tokenize_instruction(o["instruction"], c.vocab_size, c.instruction_len))[None].to(dev)
-        f32 = lambda name, v: torch.as_tensor(n.normalize(name, v.astype(np.float64)), dtype=torch.float32)[None].to(dev)  # noqa: E731
+        proprio, wrench = (torch.as_tensor(n.normalize(k, o[k].astype(np.float64)), dtype=torch.float32)[None].to(dev)
+                           for k in ("proprio", "wrench"))
         noise = torch.randn((1, c.chunk_len, c.z_dim), generator=self._generator).to(dev)
-        actions, wrench = self.vla.sample(latents, task_id, instr, f32("proprio", o["proprio"]),
-                                          f32("wrench", o["wrench"]), steps=self.action_steps, noise=noise)
+        actions, wrench = self.vla.sample(latents, task_id, instr, proprio, wrench, steps=self.action_steps,
+                                          noise=noise)
         actions = n.unnormalize("action", actions[0].double().cpu().numpy())
         actions = from_representation(actions, o["proprio"][:6], self.windows.action_repr)
         if wrench is not None:
