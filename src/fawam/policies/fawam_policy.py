@@ -39,7 +39,7 @@ from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer
 from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
-from fawam.policies.observation import PROPRIO_DIM, check_instructions, check_observation, require_finite
+from fawam.policies.observation import PROPRIO_DIM, check_observation, check_policy_setup, require_finite
 from fawam.presets import ModelPreset
 
 def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
@@ -84,12 +84,7 @@ class FawamPolicy:
                  seed: int = 0, device: str | torch.device = "cpu",
                  input_limit_scales: float = DEFAULT_INPUT_LIMIT_SCALES):
         check_compatible(preset, windows)
-        check_instructions(instructions, windows.tasks)
-        if not input_limit_scales > 0:
-            raise ValueError(f"input_limit_scales must be > 0 (math.inf disables the check), got {input_limit_scales}")
-        for name in ("latent", "action", "proprio", "wrench"):
-            if name not in normalizer:
-                raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
+        check_policy_setup(instructions, windows.tasks, normalizer, input_limit_scales)
         self.preset, self.windows, self.normalizer = preset, windows, normalizer
         self.instructions = dict(instructions)
         self.input_limit_scales = float(input_limit_scales)

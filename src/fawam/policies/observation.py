@@ -22,13 +22,19 @@ class NonFiniteOutputError(ValueError):
     """The networks produced NaN or inf for an accepted observation; the chunk is not returned."""
 
 
-def check_instructions(instructions: dict, tasks: tuple) -> None:
-    """The trained tasks (the instructions' keys) must be non-empty and in the task vocabulary."""
+def check_policy_setup(instructions: dict, tasks: tuple, normalizer: Normalizer, input_limit_scales: float) -> None:
+    """What a chunk policy is built from: the trained tasks (the instructions' keys) non-empty and in
+    the task vocabulary, a positive input limit, and the statistics its inputs and outputs need."""
     if not instructions:
         raise ValueError("the policy records no trained task (instructions is empty): it cannot name a task id")
     unknown = sorted(set(instructions) - set(tasks))
     if unknown:
         raise ValueError(f"instructions name task(s) {unknown} outside the task vocabulary {list(tasks)}")
+    if not input_limit_scales > 0:
+        raise ValueError(f"input_limit_scales must be > 0 (math.inf disables the check), got {input_limit_scales}")
+    for name in ("latent", "action", "proprio", "wrench"):
+        if name not in normalizer:
+            raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
 
 
 def check_image(img: np.ndarray, camera: str) -> np.ndarray:

@@ -26,7 +26,7 @@ from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ConvAutoencoder, Vla
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
 from fawam.policies.fawam_policy import normalize_latents
-from fawam.policies.observation import PROPRIO_DIM, check_instructions, check_observation, require_finite
+from fawam.policies.observation import PROPRIO_DIM, check_observation, check_policy_setup, require_finite
 from fawam.presets import VlaPreset
 
 
@@ -49,12 +49,7 @@ class VlaPolicy:
                  models: dict[str, torch.nn.Module], action_steps: int = 10, seed: int = 0,
                  device: str | torch.device = "cpu", input_limit_scales: float = DEFAULT_INPUT_LIMIT_SCALES):
         check_fits(preset, windows)
-        check_instructions(instructions, windows.tasks)
-        if not input_limit_scales > 0:
-            raise ValueError(f"input_limit_scales must be > 0 (math.inf disables the check), got {input_limit_scales}")
-        for name in ("latent", "action", "proprio", "wrench"):
-            if name not in normalizer:
-                raise ValueError(f"the normaliser has no {name!r} statistics (have {normalizer.names()})")
+        check_policy_setup(instructions, windows.tasks, normalizer, input_limit_scales)
         self.preset, self.windows, self.normalizer = preset, windows, normalizer
         self.instructions = dict(instructions)
         self.input_limit_scales = float(input_limit_scales)
