@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn as nn
 
-from .flow import euler_sample, flow_loss, interpolate, sample_alpha, velocity_target
+from .flow import action_wrench_loss, euler_sample, interpolate, sample_alpha, velocity_target
 from .force import ForceEncoder, ForceEncoderConfig
 from .layers import DiTBlock, FinalLayer, TimestepEmbedder, init_linears_
 
@@ -141,14 +141,8 @@ class ActionDiT(nn.Module):
         if noise is None:
             noise = torch.randn(z.shape, generator=generator, device=z.device, dtype=z.dtype)
         pred = self(interpolate(z, noise, alpha), alpha, video_hidden, proprio, wrench_window)
-        target = velocity_target(z, noise)
-        A = c.action_dim
-        out = {"action": flow_loss(pred[..., :A], target[..., :A], mask)}
-        out["loss"] = out["action"]
-        if c.predict_wrench:
-            out["force"] = flow_loss(pred[..., A:], target[..., A:], mask)
-            out["loss"] = out["action"] + c.lambda_force * out["force"]
-        return out
+        return action_wrench_loss(pred, velocity_target(z, noise), c.action_dim, mask, c.predict_wrench,
+                                  c.lambda_force)
 
     @torch.no_grad()
     def sample(self, video_hidden, proprio, wrench_window=None, steps=10, generator=None, noise=None):

@@ -56,6 +56,19 @@ def flow_loss(pred_v, target, mask=None):
     return per_sample.mean()
 
 
+def action_wrench_loss(pred_v, target, action_dim: int, mask=None, predict_wrench: bool = False,
+                       lambda_force: float = 1.0) -> dict:
+    """The joint objective over [actions, wrenches] (paper: L_action + lambda_F * L_force): the
+    first `action_dim` channels are actions, the rest the predicted wrench (when predicted)."""
+    A = action_dim
+    out = {"action": flow_loss(pred_v[..., :A], target[..., :A], mask)}
+    out["loss"] = out["action"]
+    if predict_wrench:
+        out["force"] = flow_loss(pred_v[..., A:], target[..., A:], mask)
+        out["loss"] = out["action"] + lambda_force * out["force"]
+    return out
+
+
 @torch.no_grad()
 def euler_sample(velocity_fn, shape, steps=10, generator=None, device=None, dtype=torch.float32, noise=None):
     """Integrate dx/dalpha = velocity_fn(x, alpha) from alpha = 0 (noise) to alpha = 1 (data).

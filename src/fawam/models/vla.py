@@ -30,7 +30,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .flow import euler_sample, flow_loss, interpolate, sample_alpha, velocity_target
+from .flow import action_wrench_loss, euler_sample, interpolate, sample_alpha, velocity_target
 from .layers import DiTBlock, FinalLayer, Mlp, SelfAttention, TimestepEmbedder, init_linears_, sincos_2d
 
 FORCE_VARIANTS = ("none", "forcevla", "tavla")
@@ -275,13 +275,8 @@ class Vla(nn.Module):
             noise = torch.randn(z.shape, generator=generator, device=z.device, dtype=z.dtype)
         kv, cond, balance = self.encode(latents, task_id, instr_tokens, proprio, wrench_window)
         pred = self.velocity(interpolate(z, noise, alpha), alpha, kv, cond)
-        target = velocity_target(z, noise)
-        A = c.action_dim
-        out = {"action": flow_loss(pred[..., :A], target[..., :A], mask)}
-        out["loss"] = out["action"]
-        if c.predict_wrench:
-            out["force"] = flow_loss(pred[..., A:], target[..., A:], mask)
-            out["loss"] = out["loss"] + c.lambda_force * out["force"]
+        out = action_wrench_loss(pred, velocity_target(z, noise), c.action_dim, mask, c.predict_wrench,
+                                 c.lambda_force)
         if balance is not None:
             out["balance"] = balance
             out["loss"] = out["loss"] + c.lambda_balance * balance
