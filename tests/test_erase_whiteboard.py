@@ -32,7 +32,7 @@ def test_privileged_expert_erases_the_board():
 def test_pressing_without_moving_erases_nothing():
     env = EraseWhiteboardEnv(render=False, time_limit_s=3.0)
     env.reset(seed=0, options=FLAT)
-    info = hold_at_depth(env, 0.005, seconds=4.0)
+    info = hold_at_depth(env, 10.0 / env.press_stiffness_n_per_m, seconds=4.0)
     assert info["progress"] == 0.0 and not info["success"]
     assert info["failure_reason"] == "timeout"
 
@@ -40,14 +40,14 @@ def test_pressing_without_moving_erases_nothing():
 def test_over_pressing_jams():
     env = EraseWhiteboardEnv(render=False)
     env.reset(seed=0, options=FLAT)
-    info = hold_at_depth(env, 0.016, seconds=3.0, x_m_s=0.03)  # ~32 N, above the 25 N jam level
+    info = hold_at_depth(env, 32.0 / env.press_stiffness_n_per_m, seconds=3.0, x_m_s=0.03)  # ~32 N, above the 25 N jam level
     assert info["failure_reason"] == "jammed" and not info["success"]
 
 
 def test_lifting_off_mid_task_is_lost_contact():
     env = EraseWhiteboardEnv(render=False)
     env.reset(seed=0, options=FLAT)
-    hold_at_depth(env, 0.005, seconds=2.0, x_m_s=0.03)
+    hold_at_depth(env, 10.0 / env.press_stiffness_n_per_m, seconds=2.0, x_m_s=0.03)
     info = hold_at_depth(env, -0.03, seconds=3.0)
     assert info["failure_reason"] == "lost_contact"
 

@@ -22,17 +22,19 @@ DT = 1 / 30
 
 class PressThenLift:
     """A constructed base policy on Peel Cucumber, from the true geometry: come down slowly onto
-    the cucumber, press 4 mm (about 8 N, inside the band) while stroking, lift the command by
-    `lift_m` over [t_lift, t_lower) (contact is lost: the tool hovers above the skin), then
+    the cucumber, press 8 N's worth of depth (inside the band) while stroking, lift the command by
+    twice that over [t_lift, t_lower) (contact is lost: the tool hovers above the skin), then
     lower it again over 0.5 s. A chunk policy of one step per chunk (the operator sees commands),
     run with a chunk every 30 Hz step."""
 
-    def __init__(self, env, t_lift=2.5, t_lower=4.5, lift_m=0.008):
-        self.env, self.t_lift, self.t_lower, self.lift_m = env, t_lift, t_lower, lift_m
+    def __init__(self, env, t_lift=2.5, t_lower=4.5):
+        self.env, self.t_lift, self.t_lower = env, t_lift, t_lower
+        self.press_m = 8.0 / env.press_stiffness_n_per_m
+        self.lift_m = 2 * self.press_m
 
     def reset(self):
         g = self.env.geometry()
-        self.press_z = g["top_center"][2] + TOOL_LEN_M - 0.004
+        self.press_z = g["top_center"][2] + TOOL_LEN_M - self.press_m
         self.x0, self.z = -0.05, self.env.tool_pose()[2]
 
     def predict_chunk(self, obs):
@@ -86,7 +88,8 @@ def test_operator_reacts_after_its_delay_and_not_before_then_lets_go():
     held = [r for r in rows if 3.3 <= r["t_s"] < 4.5]
     assert all(r["gate"] == 1 for r in held)
     assert all(4.5 <= r["force"][-1] <= 11.5 for r in held)
-    assert np.mean([r["residual"][2] for r in held]) < -0.005  # about the 8 mm the command was lifted
+    press_m = 8.0 / make_env("peel_cucumber", render=False).press_stiffness_n_per_m
+    assert np.mean([r["residual"][2] for r in held]) < -1.2 * press_m  # about the 2 x press_m the command was lifted
     # ... and lets go once the lowered command alone is nominal again: exactly the base command after.
     assert op.phase == IDLE and iv["end_t_s"] is not None and 4.5 < iv["end_t_s"] < 6.5
     after = [r for r in rows if r["t_s"] >= iv["end_t_s"] - 1e-9]
@@ -95,11 +98,12 @@ def test_operator_reacts_after_its_delay_and_not_before_then_lets_go():
 
 def test_corrections_are_ramped_and_bounded_per_step():
     cfg = OperatorConfig()
+    k = make_env("peel_cucumber", render=False).press_stiffness_n_per_m
     rows, _ = _rollout(PressThenLift, config=cfg)
     res = np.array([r["residual"] for r in rows])
     steps = np.linalg.norm(np.diff(res[:, :3], axis=0), axis=1)
-    assert steps.max() <= cfg.max_step_m(DT) + 1e-9            # at most ~2.2 mm per 30 Hz step
-    assert np.linalg.norm(res[np.argmax([r["gate"] for r in rows]), :3]) <= cfg.max_rate_m_s * DT + 1e-9
+    assert steps.max() <= cfg.max_step_m(DT, k) + 1e-9   # at most ~6.8 mm per step
+    assert np.linalg.norm(res[np.argmax([r["gate"] for r in rows]), :3]) <= cfg.max_rate_n_s / k * DT + 1e-9
     assert np.all(res[:, 3:] == 0.0)                            # rotations are never corrected
 
 

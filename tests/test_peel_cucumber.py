@@ -26,7 +26,7 @@ def stroke(env, depth_m, speed_m_s, seconds):
 def test_a_stroke_in_the_force_band_peels_the_strip():
     env = PeelCucumberEnv(render=False)
     env.reset(seed=0, options=LEVEL)
-    info = stroke(env, depth_m=8.0 / 1970.0, speed_m_s=0.04, seconds=8.0)
+    info = stroke(env, depth_m=8.0 / env.press_stiffness_n_per_m, speed_m_s=0.04, seconds=8.0)
     assert info["success"] and info["progress"] == 1.0
 
 
@@ -40,5 +40,5 @@ def test_a_stroke_above_the_skin_peels_nothing():
 def test_cutting_too_deep_jams_the_blade():
     env = PeelCucumberEnv(render=False)
     env.reset(seed=0, options=LEVEL)
-    info = stroke(env, depth_m=0.012, speed_m_s=0.04, seconds=6.0)  # ~24 N, above the 15 N jam level
+    info = stroke(env, depth_m=24.0 / env.press_stiffness_n_per_m, speed_m_s=0.04, seconds=6.0)  # ~24 N, above the 15 N jam level
     assert info["failure_reason"] == "jammed" and not info["success"]

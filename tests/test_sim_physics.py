@@ -42,7 +42,7 @@ def test_pressing_10n_reads_10n_after_taring():
 def test_sliding_at_5cm_s_force_is_steady():
     env = EraseWhiteboardEnv(render=False)
     env.reset(seed=4, options=FLAT)
-    infos = press(env, depth_m=0.005, seconds=3.5, slide_m_s=0.05)
+    infos = press(env, depth_m=10.0 / env.press_stiffness_n_per_m, seconds=3.5, slide_m_s=0.05)
     fz = np.concatenate([i["wrench_filtered"][:, 2] for i in infos[-40:]])
     assert np.std(fz) <= 1.0
     assert infos[-1]["wrench_filtered"][-1, 0] < -1.0  # friction opposes the +x motion

@@ -5,6 +5,8 @@ import numpy as np
 from fawam.sim.tasks.wipe_vase import WipeVaseEnv, WipeVaseExpert
 from fawam.sim.experts import ExpertConfig
 
+K = WipeVaseEnv(render=False).press_stiffness_n_per_m   # force per metre of pressing depth
+
 LEVEL = {"variation": {"inclination_rad": 0.0}}
 
 
@@ -26,16 +28,16 @@ def wipe(env, depth_m, speed_m_s, seconds):
 
 
 def test_wiping_in_band_cleans_the_top_row():
-    info, env = wipe(WipeVaseEnv(render=False), depth_m=9.0 / 1950.0, speed_m_s=0.04, seconds=6.0)
+    info, env = wipe(WipeVaseEnv(render=False), depth_m=9.0 / K, speed_m_s=0.04, seconds=6.0)
     assert info["progress"] >= 5 / 35  # the top row (7 cells) is under the sponge's path
     assert info["failure_reason"] in (None, "timeout")
 
 
 def test_pressing_in_band_without_moving_cleans_nothing():
-    info, _ = wipe(WipeVaseEnv(render=False, time_limit_s=4.0), depth_m=9.0 / 1950.0, speed_m_s=0.0, seconds=5.0)
+    info, _ = wipe(WipeVaseEnv(render=False, time_limit_s=4.0), depth_m=9.0 / K, speed_m_s=0.0, seconds=5.0)
     assert info["progress"] == 0.0 and info["failure_reason"] == "timeout"
 
 
 def test_pressing_the_sponge_in_too_hard_jams():
-    info, _ = wipe(WipeVaseEnv(render=False), depth_m=0.012, speed_m_s=0.03, seconds=4.0)  # ~23 N > 20 N
+    info, _ = wipe(WipeVaseEnv(render=False), depth_m=23.0 / K, speed_m_s=0.03, seconds=4.0)  # ~23 N > 20 N
     assert info["failure_reason"] == "jammed" and not info["success"]

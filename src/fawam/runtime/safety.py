@@ -66,7 +66,7 @@ class SafetyConfig:
     recover_s: float = 1.0               # after the hold: approach against the measured force limited ...
     recover_step_m: float = 0.0005       # ... to this per tick (0.06 m/s)
     stale_wrench_s: float = 0.05         # no new sample for this long -> hold
-    max_residual_trans_m: float = 0.02   # per residual step: 2 cm = 40 N at the suite's 2000 N/m stiffness
+    max_residual_trans_m: float = 0.066  # per residual step: 6.6 cm = 40 N at the suite's 600 N/m stiffness
     max_residual_rot_rad: float = 0.1
     workspace_lo: tuple | None = None    # None: the robot's own bounds
     workspace_hi: tuple | None = None

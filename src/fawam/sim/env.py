@@ -126,6 +126,8 @@ class ContactTaskEnv(gym.Env):
     nominal_force_n: float = 0.0
     jam_force_n: float = np.inf      # the tool jams when its force on the task object stays above
     jam_time_s: float = 0.25         # this for this long (the task reports it via track_jam)
+    # The contact's own stiffness, in series with the impedance (measured per task; inf: rigid).
+    contact_stiffness_n_per_m: float = np.inf
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
     workspace_hi = np.array([0.3, 0.3, 0.4, 0.6, 0.6, 0.6])
     home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
@@ -166,6 +168,13 @@ class ContactTaskEnv(gym.Env):
     def geometry(self) -> dict:
         """Privileged geometry (true values) for the scripted experts and the operator."""
         raise NotImplementedError
+
+    @property
+    def press_stiffness_n_per_m(self) -> float:
+        """Force per metre of pressing depth past first touch: the wrist impedance in series with
+        the contact. Experts (open-loop pressing depth, their force loop) and the simulated
+        operator scale by it, so their force dynamics do not depend on the impedance setting."""
+        return 1.0 / (1.0 / self.config.gains.kp_trans_n_per_m + 1.0 / self.contact_stiffness_n_per_m)
 
     def contact_gap(self) -> tuple[float, np.ndarray]:
         """(signed distance m of the tool from the true surface, the surface's outward unit normal):

@@ -24,10 +24,12 @@ EXPERT_MODES = ("privileged", "noisy", "noisy_force")
 @dataclass(frozen=True)
 class ExpertConfig:
     mode: str = "privileged"
-    pos_error_m: float = 0.005               # std of the geometry estimate's position error
+    pos_error_m: float = 0.010               # std of the geometry estimate's position error
     angle_error_rad: float = np.deg2rad(3.0)  # std of its angle error
-    force_gain_m_per_ns: float = 0.0006      # admittance: offset rate per newton of error
-    max_offset_m: float = 0.03
+    # The force loop, in force units so it does not depend on the impedance: each 30 Hz step the
+    # pressing depth moves by force_loop_gain x (force error) / (press stiffness) ...
+    force_loop_gain: float = 1.2
+    max_offset_n: float = 60.0               # ... within +- this force's worth of depth
 
     def validate(self) -> None:
         if self.mode not in EXPERT_MODES:
@@ -58,14 +60,16 @@ class PressRegulator:
 
     def __init__(self, cfg: ExpertConfig, force_des_n: float, stiffness_n_per_m: float, dt_s: float):
         self.cfg, self.force_des_n, self.dt_s = cfg, force_des_n, dt_s
+        self.stiffness_n_per_m = stiffness_n_per_m
         self.nominal_m = force_des_n / stiffness_n_per_m
+        self.max_offset_m = cfg.max_offset_n / stiffness_n_per_m
         self.offset_m = self.nominal_m
 
     def update(self, force_normal_n: float, in_contact_phase: bool) -> float:
         if self.cfg.force_feedback and in_contact_phase:
             err = self.force_des_n - force_normal_n
-            self.offset_m += self.cfg.force_gain_m_per_ns * err * self.dt_s * CONTROL_HZ
-            self.offset_m = float(np.clip(self.offset_m, -self.cfg.max_offset_m, self.cfg.max_offset_m))
+            self.offset_m += self.cfg.force_loop_gain * err / self.stiffness_n_per_m * self.dt_s * CONTROL_HZ
+            self.offset_m = float(np.clip(self.offset_m, -self.max_offset_m, self.max_offset_m))
         return self.offset_m
 
 
@@ -73,7 +77,7 @@ class PressRegulator:
         """One step of the guarded move onto the surface: with feedback, go in until the force
         passes `touch_n` (the estimate may be off either way); without, to the nominal depth.
         Returns (new depth, touching); on touching the regulator starts from that depth."""
-        goal = self.cfg.max_offset_m if self.cfg.force_feedback else self.nominal_m
+        goal = self.max_offset_m if self.cfg.force_feedback else self.nominal_m
         depth_m = min(depth_m + speed_m_s * self.dt_s, goal)
         touching = force_normal_n > touch_n if self.cfg.force_feedback else depth_m >= goal
         if touching:

@@ -30,8 +30,9 @@ Correction: an offset of the target along the true surface normal, `corrected = 
 (delta > 0 presses in), driven by the force error like the experts' PressRegulator (the integral
 of F_nominal - F) but gently (a loop gain of ~0.3 per step at the contact stiffness), with a dead
 band (a force within half the way from the target to the nearer band edge is left alone, as a
-person is content with "about right"), and rate limited: it grows by at most 1 mm and backs off
-by at most 2 mm per 30 Hz step, so it starts from zero and never jumps. Past the surface without
+person is content with "about right"), and rate limited: it grows by at most 2 N's worth of depth
+and backs off by at most 4 N's per 30 Hz step (3.3 and 6.7 mm at the 600 N/m impedance), so it
+starts from zero and never jumps. Past the surface without
 touching it, pressing deeper is no use and the offset holds. Where the task has a place, a
 second offset along its direction (rate limited to 1 mm a step) moves the tool back to it. The
 correction applies to every command while the operator holds on, across chunk boundaries (the
@@ -88,26 +89,27 @@ class OperatorConfig:
     near_gap_m: float = 0.01          # hovering closer than this above the surface without contact: lost
     hover_speed_m_s: float = 0.01     # ... unless the tool moves along the normal faster than this
     leave_speed_m_s: float = 0.02     # the base command moving off the surface this fast (over 0.2 s): it leaves
-    gain_m_per_n: float = 0.00015     # offset per newton of force error per 30 Hz step (x ~2000 N/m: 0.3)
+    # The press-in offset in force units (depth = force / the task's press stiffness), so the
+    # correction's force dynamics do not depend on the impedance setting:
+    loop_gain: float = 0.3            # fraction of the force error corrected per 30 Hz step
     satisfied_frac: float = 0.5       # a force within half the way from the target to the nearer band edge is left alone
-    max_rate_m_s: float = 0.03        # the offset grows by at most 1 mm per 30 Hz step ...
-    backoff_rate_m_s: float = 0.06    # ... and backs off by at most 2 mm (pulling back from a jam is faster)
-    max_offset_m: float = 0.02
+    max_rate_n_s: float = 60.0        # the offset grows by at most 2 N's worth per 30 Hz step ...
+    backoff_rate_n_s: float = 120.0   # ... and backs off by at most 4 N's (pulling back from a jam is faster)
+    max_offset_n: float = 40.0
     place_tol_m: float = 0.003        # tasks with a place to push (pivot: the height on the face): tolerance
     place_gain: float = 0.3           # fraction of the place error corrected per step ...
     place_rate_m_s: float = 0.03      # ... at most 1 mm per step
     max_place_m: float = 0.012
     release_margin: float = 0.15      # hysteresis: let go only inside the band shrunk by 15% of its width
     release_hold_s: float = 0.4       # ... held that long
-    press_stiffness_n_per_m: float = 2000.0   # impedance in series with the contact (measured 1950-1970)
 
     def validate(self) -> None:
         lo, hi = self.delay_s
         if not 0.0 <= lo <= hi:
             raise ValueError(f"delay_s {self.delay_s} must be 0 <= lo <= hi")
-        for name in ("near_gap_m", "hover_speed_m_s", "leave_speed_m_s", "gain_m_per_n", "max_rate_m_s",
-                     "backoff_rate_m_s", "max_offset_m", "place_tol_m", "place_gain", "place_rate_m_s", "max_place_m",
-                     "release_hold_s", "press_stiffness_n_per_m"):
+        for name in ("near_gap_m", "hover_speed_m_s", "leave_speed_m_s", "loop_gain", "max_rate_n_s",
+                     "backoff_rate_n_s", "max_offset_n", "place_tol_m", "place_gain", "place_rate_m_s", "max_place_m",
+                     "release_hold_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"OperatorConfig.{name} must be positive, got {v}")
@@ -120,9 +122,11 @@ class OperatorConfig:
         d["delay_s"] = list(self.delay_s)
         return d
 
-    def max_step_m(self, dt_s: float) -> float:
-        """The most the correction moves the command in one step (both parts at their fastest)."""
-        return float(np.hypot(max(self.max_rate_m_s, self.backoff_rate_m_s), self.place_rate_m_s) * dt_s)
+    def max_step_m(self, dt_s: float, stiffness_n_per_m: float) -> float:
+        """The most the correction moves the command in one step (both parts at their fastest), at
+        the task's press stiffness."""
+        press_m_s = max(self.max_rate_n_s, self.backoff_rate_n_s) / stiffness_n_per_m
+        return float(np.hypot(press_m_s, self.place_rate_m_s) * dt_s)
 
 
 class InterventionOperator:
@@ -232,7 +236,7 @@ class InterventionOperator:
             self._take_over(t)
         if not self.engaged:
             return base.copy(), 0
-        c, dt = self.cfg, self.dt_s
+        c, dt, k = self.cfg, self.dt_s, self.env.press_stiffness_n_per_m
         gap, normal = self.env.contact_gap()
         place_err, place_dir = self.place_error()
         if len(self._base_hist) > 1:
@@ -247,13 +251,13 @@ class InterventionOperator:
             if force < CONTACT_THRESHOLD_N and gap < -c.near_gap_m:
                 force = self._press.force_des_n    # past the surface without touching it: deeper is no use
             target = self._press.update(force, True)
-            self.delta_m += float(np.clip(target - self.delta_m, -c.backoff_rate_m_s * dt, c.max_rate_m_s * dt))
+            self.delta_m += float(np.clip(target - self.delta_m, -c.backoff_rate_n_s / k * dt, c.max_rate_n_s / k * dt))
             self._press.offset_m = self.delta_m                 # it integrates on from where the offset is
             if place_dir is not None:
                 goal = float(np.clip(self.place_m - c.place_gain * place_err, -c.max_place_m, c.max_place_m))
                 self.place_m += float(np.clip(goal - self.place_m, -c.place_rate_m_s * dt, c.place_rate_m_s * dt))
         else:
-            self.delta_m -= float(np.clip(self.delta_m, -c.max_rate_m_s * dt, c.max_rate_m_s * dt))
+            self.delta_m -= float(np.clip(self.delta_m, -c.max_rate_n_s / k * dt, c.max_rate_n_s / k * dt))
             self.place_m -= float(np.clip(self.place_m, -c.place_rate_m_s * dt, c.place_rate_m_s * dt))
         if self.phase == EASING and self.delta_m == 0.0 and self.place_m == 0.0:
             self._let_go(t)                  # eased off completely: this command is the policy's again
@@ -292,7 +296,7 @@ class InterventionOperator:
                 self._calm_s = 0.0
         elif self.phase == HOLDING:
             lo, hi = self.inner_band()
-            without = self._force_n - self.cfg.press_stiffness_n_per_m * self.delta_m   # the base command alone
+            without = self._force_n - self.env.press_stiffness_n_per_m * self.delta_m   # the base command alone
             place_err, place_dir = self.place_error()
             calm = (all(lo <= x <= hi for x in forces) and (lo <= without <= hi or abs(self.delta_m) < 1e-4)
                     and (place_dir is None or (abs(place_err) <= self.cfg.place_tol_m
@@ -305,9 +309,9 @@ class InterventionOperator:
     def _take_over(self, t: float) -> None:
         self.phase = HOLDING
         self._calm_s = 0.0
-        press_cfg = ExpertConfig(mode="privileged", force_gain_m_per_ns=self.cfg.gain_m_per_n,
-                                 max_offset_m=self.cfg.max_offset_m)
-        self._press = PressRegulator(press_cfg, float(self.env.nominal_force_n), self.cfg.press_stiffness_n_per_m,
+        press_cfg = ExpertConfig(mode="privileged", force_loop_gain=self.cfg.loop_gain,
+                                 max_offset_n=self.cfg.max_offset_n)
+        self._press = PressRegulator(press_cfg, float(self.env.nominal_force_n), self.env.press_stiffness_n_per_m,
                                      self.dt_s)
         self._press.offset_m = self.delta_m
         self.interventions.append({"onset_t_s": self._onset_t, "reaction_t_s": t, "kind": self._kind,

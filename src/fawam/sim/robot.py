@@ -22,10 +22,17 @@ JOINTS = ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")
 
 @dataclass(frozen=True)
 class ImpedanceGains:
-    """Cartesian impedance of the wrist (per axis), as set on a Franka."""
+    """Cartesian impedance of the wrist (per axis), as set on a Franka.
 
-    kp_trans_n_per_m: float = 2000.0
-    kv_trans_ns_per_m: float = 90.0
+    The translational stiffness is a compliant contact-task setting (600 N/m; Franka's own
+    Cartesian impedance example uses 200 N/m, stiff position-like settings 2000-3000 N/m): a
+    millimetre of pressing depth is 0.6 N, so a policy's centimetre-scale pose errors stay
+    within the tasks' force bands for longer. The damping keeps the ratio of the earlier
+    2000 N/m / 90 Ns/m setting (about 1.1 of critical for the 0.8 kg wrist and tool).
+    """
+
+    kp_trans_n_per_m: float = 600.0
+    kv_trans_ns_per_m: float = 49.0
     kp_rot_nm_per_rad: float = 30.0
     kv_rot_nms_per_rad: float = 1.2
 

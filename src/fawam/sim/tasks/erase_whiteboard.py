@@ -173,7 +173,7 @@ class EraseWhiteboardExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, env.config.gains.kp_trans_n_per_m, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
         x0, x1 = self.stroke_x
         # Board-frame waypoints: above the first lane, down, then boustrophedon strokes.
         path = []

@@ -12,10 +12,10 @@ a tile is peeled while the blade covers it, the normal force lies inside the ban
 [4.5, 11.5] N and the blade moves along the cucumber axis at >= 1 cm/s (a swivel peeler cuts
 both ways); a tile is gone after about its own length of such travel under the blade.
 Jammed: the blade-cucumber force above 15 N for 0.25 s (the blade bit too deep).
-The press stiffness (2000 N/m impedance in series with the contact, measured 1970 N/m) makes
-the band +-1.8 mm of press depth around the 8 N target; with a flat top line that error is the
-same along the whole stroke, so a camera-grade height estimate (5 mm std) pressed open loop
-leaves the band (or jams) in about 70% of episodes.
+The press stiffness (the 600 N/m impedance in series with the contact, 597 N/m) makes the band
++-5.9 mm of press depth around the 8 N target; with a flat top line that error is the same
+along the whole stroke, so a camera-grade height estimate (1 cm std) pressed open loop leaves
+the band (or jams) in about half of the episodes.
 Success: every tile of the strip peeled. Perturbation: the table (cucumber) height changes by
 8-15 mm, up or down, over 0.5 s at a seeded time during the stroke.
 """
@@ -39,9 +39,6 @@ TILE_HALF_Y_M = 0.006
 BLADE_HALF = (0.006, 0.02, 0.0015)
 BLADE_DROP_M = 0.06        # blade centre below the wrist
 TOOL_LEN_M = BLADE_DROP_M + BLADE_HALF[2]  # wrist to blade edge
-# Force per metre of press depth past first touch, measured with this contact and the default
-# 2000 N/m impedance (the two springs in series: 7.87 N at 4 mm); the open-loop press uses it.
-PRESS_STIFFNESS_N_PER_M = 1970.0
 SKIN_RGBA = np.array([0.12, 0.38, 0.12, 1.0])
 FLESH_RGBA = np.array([0.85, 0.92, 0.62, 1.0])
 
@@ -58,6 +55,8 @@ class PeelCucumberEnv(ContactTaskEnv):
     nominal_force_n = 8.0      # what the expert presses with; the simulated operator's target
     jam_force_n = 15.0
     jam_time_s = 0.25
+    # Blade on cucumber, measured with a 2000 N/m impedance: 1970 N/m in series (7.87 N at 4 mm).
+    contact_stiffness_n_per_m = 1.31e5
     min_speed_m_s = 0.01
     max_force_n = 60.0
     workspace_lo = np.array([-0.25, -0.15, 0.03, -0.5, -0.5, -0.5])
@@ -185,7 +184,7 @@ class PeelCucumberExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, PRESS_STIFFNESS_N_PER_M, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
         self.phase = "approach"
         self.target = obs["proprio"][:3].astype(np.float64).copy()
         self.depth_m = -self.clearance_m

@@ -29,8 +29,9 @@ Failures (checked at the 120 Hz wrench rate):
                 it (pivoting needs about 15 N at the planned height)
   over_force    base rule (60 N)
 Why contact matters (measured with the open-loop expert and one error at a time): the finger
-drives the box through the 2000 N/m impedance; the box turns as soon as the push exceeds what
-gravity needs, so a depth error shows up as where the finger sits on the end face. Pushing
+drives the box through the wrist impedance; the box turns as soon as the push exceeds what
+gravity needs, so a depth error shows up as where the finger sits on the end face. With a
+2000 N/m impedance (where these were measured; 600 N/m now, see fawam.sim.robot), pushing
 from 4.5 mm too far out, or 4.5 mm too high (finger over the top corner), the finger slides
 off the face and the box falls back; from 4.5 mm too deep, or 7.5 mm too low, the push exceeds
 17 N for 0.3 s (jammed). The force-regulated expert touches the box top to find its height,
@@ -298,8 +299,6 @@ class PivotBoxExpert(Expert):
     push_speed_m_s = 0.06
     late_speed_m_s = 0.01
     clearance_m = 0.02
-    gain_m_per_ns = 0.0006
-    stiffness_n_per_m = 2000.0
     touch_n = 2.0
     touch_speed_m_s = 0.03
     drop_from_rad = np.deg2rad(50.0)
@@ -352,7 +351,7 @@ class PivotBoxExpert(Expert):
         if self.phase not in ("push", "pivot"):
             return np.zeros(3)
         force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
-        scale = float(np.clip(self.depth * self.stiffness_n_per_m / force_des, 0.0, 1.0))
+        scale = float(np.clip(self.depth * self.env.press_stiffness_n_per_m / force_des, 0.0, 1.0))
         return force_des * scale * np.array([np.cos(self.theta), 0.0, np.sin(self.theta)])
 
     def act(self, obs):
@@ -360,7 +359,7 @@ class PivotBoxExpert(Expert):
         normal = np.array([np.cos(self.theta), 0.0, np.sin(self.theta)])   # end-face normal
         f_n = float(measured_force_world(obs) @ normal)
         force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
-        nominal = force_des / self.stiffness_n_per_m
+        nominal = force_des / env.press_stiffness_n_per_m
         if self.phase == "approach":   # with feedback: touch the box top first to find its height
             above = np.array([self.touch_x, self.y, self.top_z + self.r + FINGER_DROP_M + 0.02])
             if self._move_to(above, self.approach_speed_m_s):
@@ -386,7 +385,7 @@ class PivotBoxExpert(Expert):
             if fb and late and f_n < self.drop_n:
                 pass   # the box is running ahead (dropping past balance): do not chase it
             elif fb and (self.phase == "pivot" or f_n > self.touch_n):
-                rate = self.gain_m_per_ns * (force_des - f_n) * CONTROL_HZ
+                rate = self.cfg.force_loop_gain * (force_des - f_n) / env.press_stiffness_n_per_m * CONTROL_HZ
                 lim = self.late_speed_m_s if late else self.push_speed_m_s   # slow: never chase a drop
                 self.depth += float(np.clip(rate, -self.push_speed_m_s, lim)) * dt
             elif fb:   # not touching yet: advance until the finger feels the box

@@ -19,10 +19,10 @@ cell is cleaned while its centre lies under the sponge face (within 22 mm along 
 16 mm of arc around it of the sponge centre), the normal force lies inside the band
 [4, 14] N and the sponge slides over the surface at >= 1 cm/s; a cell needs 0.15 s of such
 wiping. Jammed: the force above 20 N for 0.25 s (the sponge pressed into the vase and stuck).
-Over_force: above 40 N at any tick. At the impedance stiffness (about 2000 N/m in series with
-the contact) the band is +-2.5 mm of press depth around the 9 N target; a camera estimate
-(5 mm position, 3 degree inclination error over the 19 cm stroke) takes an open-loop press
-out of the band along part of the stroke.
+Over_force: above 40 N at any tick. At the press stiffness (the 600 N/m impedance in series
+with the contact, 595 N/m) the band is +-8.4 mm of press depth around the 9 N target; a camera
+estimate (1 cm position, 3 degree inclination error over the 19 cm stroke) takes an open-loop
+press out of the band along part of the stroke.
 Success: at least 95% of the dirt cells cleaned (34 of 35).
 Perturbation: the tail is raised or lowered by 15-30 mm (the inclination changes by 2.6-5.2
 degrees about the head pivot) over 0.5 s at a seeded time during the wiping.
@@ -50,9 +50,6 @@ CELLS_PHI = np.deg2rad(np.array([-20.0, -10.0, 0.0, 10.0, 20.0]))  # 5 rows arou
 SPONGE_HALF = (0.022, 0.016, 0.012)
 SPONGE_DROP_M = 0.05       # sponge centre below the wrist
 TOOL_LEN_M = SPONGE_DROP_M + SPONGE_HALF[2]  # wrist to sponge face
-# Force per metre of press depth past first touch, measured with this contact and the default
-# 2000 N/m impedance (the two springs in series); the open-loop expert is calibrated with it.
-PRESS_STIFFNESS_N_PER_M = 1950.0
 DIRT_RGBA = np.array([0.42, 0.3, 0.16, 1.0])
 VASE_RGBA = np.array([0.22, 0.42, 0.72, 1.0])
 
@@ -78,6 +75,8 @@ class WipeVaseEnv(ContactTaskEnv):
     nominal_force_n = 9.0      # what the expert presses with; the simulated operator's target
     jam_force_n = 20.0
     jam_time_s = 0.25
+    # Sponge on vase, measured with a 2000 N/m impedance: 1950 N/m in series.
+    contact_stiffness_n_per_m = 7.8e4
     min_speed_m_s = 0.01
     clean_time_s = 0.15        # wiping time, in band and moving, to clear a cell
     success_fraction = 0.95
@@ -234,7 +233,7 @@ class WipeVaseExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, PRESS_STIFFNESS_N_PER_M, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
         x0, x1 = self.stroke_x
         path = []
         for i, phi in enumerate(self.lanes_phi):
