@@ -13,8 +13,9 @@ FLAT = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}
 def hold_at_depth(env, depth_m, seconds, x_m_s=0.0):
     target = np.array([-0.08, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - depth_m, 0, 0, 0])
     start, info = env.tool_pose(), None
-    for k in range(int(seconds * 30)):
-        a = start + (target - start) * min(1.0, k / 30)
+    above = np.concatenate([target[:2], start[2:]])
+    for k in range(int(seconds * 30)):   # over the start point in 1 s, down onto it in the next
+        a = start + (above - start) * min(1.0, k / 30) if k < 30 else above + (target - above) * min(1.0, k / 30 - 1)
         a[0] += x_m_s * k / 30
         _, _, term, trunc, info = env.step(a)
         if term or trunc:

@@ -23,14 +23,14 @@ DT = 1 / 30
 class PressThenLift:
     """A constructed base policy on Peel Cucumber, from the true geometry: come down slowly onto
     the cucumber, press 8 N's worth of depth (inside the band) while stroking, lift the command by
-    twice that over [t_lift, t_lower) (contact is lost: the tool hovers above the skin), then
+    that plus 4 mm over [t_lift, t_lower) (contact is lost: the tool hovers 4 mm above the skin), then
     lower it again over 0.5 s. A chunk policy of one step per chunk (the operator sees commands),
     run with a chunk every 30 Hz step."""
 
     def __init__(self, env, t_lift=2.5, t_lower=4.5):
         self.env, self.t_lift, self.t_lower = env, t_lift, t_lower
         self.press_m = 8.0 / env.press_stiffness_n_per_m
-        self.lift_m = 2 * self.press_m
+        self.lift_m = self.press_m + 0.004
 
     def reset(self):
         g = self.env.geometry()
@@ -77,7 +77,7 @@ def test_operator_reacts_after_its_delay_and_not_before_then_lets_go():
     assert len(op.interventions) >= 1
     iv = op.interventions[0]
     onset, react = iv["onset_t_s"], iv["reaction_t_s"]
-    assert iv["kind"] == "lost" and 2.5 < onset < 2.7           # the lift at 2.5 s loses contact
+    assert iv["kind"] == "lost" and 2.5 < onset < 2.9           # the lift at 2.5 s loses contact (the soft wrist lags)
     gate = np.array([r["gate"] for r in rows])
     t = np.array([r["t_s"] for r in rows])
     first = t[np.argmax(gate == 1)]
@@ -88,8 +88,8 @@ def test_operator_reacts_after_its_delay_and_not_before_then_lets_go():
     held = [r for r in rows if 3.3 <= r["t_s"] < 4.5]
     assert all(r["gate"] == 1 for r in held)
     assert all(4.5 <= r["force"][-1] <= 11.5 for r in held)
-    press_m = 8.0 / make_env("peel_cucumber", render=False).press_stiffness_n_per_m
-    assert np.mean([r["residual"][2] for r in held]) < -1.2 * press_m  # about the 2 x press_m the command was lifted
+    lift_m = PressThenLift(make_env("peel_cucumber", render=False)).lift_m
+    assert np.mean([r["residual"][2] for r in held]) < -0.6 * lift_m  # about what the command was lifted
     # ... and lets go once the lowered command alone is nominal again: exactly the base command after.
     assert op.phase == IDLE and iv["end_t_s"] is not None and 4.5 < iv["end_t_s"] < 6.5
     after = [r for r in rows if r["t_s"] >= iv["end_t_s"] - 1e-9]

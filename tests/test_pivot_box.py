@@ -37,7 +37,7 @@ def test_pushing_past_the_pivot_edge_estimate_jams():
 
 
 def test_aiming_short_of_the_face_loses_the_box():
-    info = run(+0.008)  # 8 mm short: the finger slides off the face and the box falls back
+    info = run(+0.035)  # short by more than the 15 N push depth (25 mm): it slides off, the box falls back
     assert not info["success"] and info["failure_reason"] in ("lost_contact", "toppled")
 
 

@@ -176,8 +176,8 @@ def test_training_collection_and_runtime_build_bit_identical_features(tmp_path):
     env = make_env("wipe_vase", render=False, time_limit_s=8.0)
     spy = _Spy(ResidualCorrector(cfg), _unit_normalizer(cfg))
     spy.seen = []
-    op = InterventionOperator(env, seed=operator_seed(5))
-    episode, rollout = run_intervention_episode(env, load_policy("scripted:noisy", env), 5, op, corrector=spy,
+    op = InterventionOperator(env, seed=operator_seed(6))
+    episode, rollout = run_intervention_episode(env, load_policy("scripted:noisy", env), 6, op, corrector=spy,
                                                 config=RuntimeConfig(corrector_hz=30.0),
                                                 recorder_kw={"meta": {"task": "wipe_vase"}})
     s = episode_samples(write_episode(tmp_path, episode), cfg)

@@ -164,9 +164,10 @@ def test_torque_above_its_limit_also_trips():
 
 def test_residuals_are_capped_per_step_keeping_their_direction():
     sl, _ = layer()
-    r = np.array([[0.03, 0.04, 0.0, 0.0, 0.0, 0.3], [0.001, 0, 0, 0.01, 0, 0]])
+    r = np.array([[0.09, 0.12, 0.0, 0.0, 0.0, 0.3], [0.001, 0, 0, 0.01, 0, 0]])   # 0.15 m: over the cap
     capped, was = sl.cap_residual(r)
-    assert was and np.allclose(capped[0], [0.012, 0.016, 0, 0, 0, 0.1]) and np.array_equal(capped[1], r[1])
+    cap = sl.config.max_residual_trans_m / 0.15
+    assert was and np.allclose(capped[0], [0.09 * cap, 0.12 * cap, 0, 0, 0, 0.1]) and np.array_equal(capped[1], r[1])
     assert not sl.cap_residual(r[1:])[1]
 
 

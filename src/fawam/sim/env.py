@@ -30,7 +30,7 @@ from gymnasium import spaces
 
 from fawam.signal import Tare, WrenchFilter
 from fawam.sim.inputs import check_variation, real_array
-from fawam.sim.robot import JOINTS, ImpedanceGains, ToolSpec, robot_xml
+from fawam.sim.robot import JOINTS, ImpedanceGains, ToolSpec, lookat_xyaxes, robot_xml
 from fawam.sim.sensors import WrenchNoise, WrenchSensor
 from fawam.suite import (CAMERAS, CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
                          WRENCH_PER_CONTROL, rotation_matrix)
@@ -91,19 +91,6 @@ class SimConfig:
         if "cameras" in kw:
             kw["cameras"] = tuple(kw["cameras"])
         return cls(**kw)
-
-
-def lookat_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> str:
-    """MuJoCo camera `xyaxes` for a camera at `pos` looking at `target`."""
-    pos, target, up = map(np.asarray, (pos, target, up))
-    fwd = target - pos
-    fwd = fwd / np.linalg.norm(fwd)
-    x = np.cross(fwd, up)
-    if np.linalg.norm(x) < 1e-6:
-        x = np.array([1.0, 0.0, 0.0])
-    x = x / np.linalg.norm(x)
-    y = np.cross(x, fwd)
-    return " ".join(f"{v:.5f}" for v in np.concatenate([x, y]))
 
 
 class ContactTaskEnv(gym.Env):

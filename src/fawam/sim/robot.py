@@ -86,3 +86,16 @@ def robot_xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo: np.ndarray,
                     f'ctrlrange="{rlo[i]:.4f} {rhi[i]:.4f}"/>')
     sensors = '    <force name="ft_force" site="ft_site"/>\n    <torque name="ft_torque" site="ft_site"/>'
     return body, "\n".join(acts), sensors
+
+
+def lookat_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> str:
+    """MuJoCo camera `xyaxes` for a camera at `pos` looking at `target`."""
+    pos, target, up = map(np.asarray, (pos, target, up))
+    fwd = target - pos
+    fwd = fwd / np.linalg.norm(fwd)
+    x = np.cross(fwd, up)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+    x = x / np.linalg.norm(x)
+    y = np.cross(x, fwd)
+    return " ".join(f"{v:.5f}" for v in np.concatenate([x, y]))
