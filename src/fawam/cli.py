@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
-from fawam.sim.experts import EXPERT_MODES
+from fawam.demo import DemoCommand
 from fawam.suite import TASK_NAMES
 
 # ---- options from dataclasses ----------------------------------------------------------------------
@@ -92,15 +92,6 @@ def options(cls, args: argparse.Namespace, **fixed):
 # ---- subcommands -----------------------------------------------------------------------------------
 
 @dataclass
-class DemoCommand:
-    task: str = field(default="erase_whiteboard", metadata={"help": "task of the suite", "choices": TASK_NAMES})
-    seed: int = 0
-    mode: str = field(default="privileged", metadata={"help": "scripted expert mode", "choices": EXPERT_MODES})
-    perturbation: bool = field(default=False, metadata={"help": "apply the task's mid-episode perturbation"})
-    out: str = field(default="outputs/demo", metadata={"help": "output directory"})
-
-
-@dataclass
 class VizCommand:
     episode: str = field(default="", metadata={"help": "an episode directory of the store"})
     out: str | None = field(default=None, metadata={"help": "output directory (default: the episode directory)"})
@@ -117,31 +108,11 @@ def _cmd_tasks(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    """A scripted expert on one task, recorded, with video and plot."""
-    from fawam.data.recorder import Recorder
-    from fawam.data.store import write_episode
-    from fawam.data.viz import plot_episode, render_episode_video
-    from fawam.sim import make_env, make_expert
-    from fawam.sim.rollout import run_expert_episode
+    """A scripted expert on one task, recorded, with video and plot; then FAWAM trained on a cut-down
+    budget closing the loop on it (fawam.demo)."""
+    from fawam.demo import run_demo
 
-    c = options(DemoCommand, args)
-    out = Path(c.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    env = make_env(c.task, render=True, perturbation=c.perturbation)
-    expert = make_expert(c.task, env, mode=c.mode, seed=c.seed)
-    recorder = Recorder(env, seed=c.seed, mode=c.mode)
-    info = run_expert_episode(env, expert, seed=c.seed, on_step=recorder.on_step)
-    episode_dir = write_episode(out / "episodes", recorder.episode(), overwrite=True)
-    env.close()
-    video = render_episode_video(episode_dir, out / f"{c.task}.mp4")
-    plot = plot_episode(episode_dir, out / f"{c.task}_wrench.png")
-    summary = {"task": c.task, "seed": c.seed, "mode": c.mode, "success": info["success"],
-               "failure_reason": info["failure_reason"], "sim_time_s": round(info["t_s"], 3),
-               "wall_time_s": round(time.perf_counter() - t0, 2), "episode": str(episode_dir),
-               "video": str(video), "plot": str(plot)}
-    print(json.dumps(summary, indent=2))
-    return 0 if info["success"] or c.mode != "privileged" else 1
+    return run_demo(options(DemoCommand, args))
 
 
 def _cmd_collect(args) -> int:
@@ -214,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("tasks", help="list the tasks of the suite")
     s.set_defaults(func=_cmd_tasks)
 
-    s = sub.add_parser("demo", help="run the built-in simulated demo and write a video and a wrench plot")
+    s = sub.add_parser("demo", help="the built-in simulated demo: an expert episode, then FAWAM trained on a "
+                       "cut-down budget closing the loop (videos, wrench plot)")
     add_options(s, DemoCommand, set())
     s.set_defaults(func=_cmd_demo)
 
