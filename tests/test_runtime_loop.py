@@ -435,3 +435,42 @@ def test_the_runtime_talks_to_a_robot_interface_the_simulator_fits_without_impor
     assert not [m for m in _imports(SRC / "sim" / "robot_io.py") if m.startswith("fawam.runtime")]
     assert isinstance(SimRobot(env), Robot) and isinstance(WallClockRobot(), Robot)
     assert isinstance(NullCorrector(), Corrector) and isinstance(ConstantPolicy(np.zeros(6)), ChunkPolicy)
+
+
+# ---- splice blending (a variant) -------------------------------------------------------------------
+
+class Alternating:
+    """Chunks that hold pose A, then B, then A ...: a jump at every splice."""
+
+    def __init__(self, a, b):
+        self.poses, self.calls = (np.asarray(a, float), np.asarray(b, float)), 0
+
+    def reset(self, seed=None):
+        self.calls = 0
+
+    def predict_chunk(self, obs):
+        pose = self.poses[self.calls % 2]
+        self.calls += 1
+        return np.tile(pose, (30, 1)), None
+
+
+def test_splice_blending_fades_a_new_chunk_in_from_the_last_command(env):
+    a = env.home_pose
+    b = a + np.array([0.0, 0.0, -0.03, 0, 0, 0])
+    plain = run(env, Alternating(a, b), safety=LOOSE, duration_s=2.5)
+    blended = run(env, Alternating(a, b), safety=LOOSE, duration_s=2.5, splice_blend_steps=6)
+    t, base0, base1 = (np.array(plain.trace["t_s"]), np.array(plain.trace["base"]),
+                       np.array(blended.trace["base"]))
+    first = int(np.argmax(t >= 1.0 - 1e-9))           # first tick of the second chunk
+    assert np.allclose(base0[first], b) and np.allclose(base0[first - 1], a)    # a 3 cm jump
+    assert np.allclose(base1[first], a)                                          # starts where it was
+    step_z = np.diff(base1[first - 1:first + 4 * 7, 2])
+    assert np.all(step_z <= 1e-12) and np.abs(step_z).max() <= 0.03 / 6 + 1e-9  # fades in over 6 steps
+    assert np.allclose(base1[first + 4 * 6:first + 4 * 30], b)                  # then the chunk's own pose
+    assert np.allclose(base1[:first], base0[:first])                             # nothing before the splice
+
+
+def test_splice_blend_steps_must_be_a_whole_number():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="splice_blend_steps"):
+            RuntimeConfig(splice_blend_steps=bad).validate()

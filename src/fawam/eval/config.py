@@ -38,6 +38,8 @@ class EvalCommand:
     chunk_period_s: float | None = field(default=None, metadata=_help(
         "time between chunk requests (default: the chunk's length, 1 s as the paper); a shorter "
         "replanning period is a reported variant, not the headline"))
+    splice_blend_steps: int = field(default=0, metadata=_help(
+        "a variant: fade each new chunk in from the last command over this many 30 Hz steps (default 0: off)"))
     workers: int = field(default=1, metadata=_help("parallel worker processes, one policy load each"))
     videos: int = field(default=0, metadata=_help(
         "an mp4 of each of the first N trials of every task (views, wrench vs prediction, gate)"))
@@ -91,4 +93,4 @@ def runtime_config(cmd: EvalCommand, video: bool):
     from fawam.runtime import RuntimeConfig
 
     return RuntimeConfig(tau=float(cmd.tau), latency_aware=bool(cmd.latency_aware), record_trace=video,
-                         chunk_period_s=cmd.chunk_period_s)
+                         chunk_period_s=cmd.chunk_period_s, splice_blend_steps=int(cmd.splice_blend_steps))

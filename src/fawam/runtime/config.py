@@ -35,6 +35,7 @@ class RuntimeConfig:
     chunk_deadline_s: float | None = None  # loop seconds from a request; None = max(period, horizon) + 0.5 s
     ideal_deadline_s: float = 60.0      # wall seconds, the ideal simulated mode's deadline
     max_missed_deadlines: int = 3       # consecutive missed deadlines that end the rollout ("policy_hung")
+    splice_blend_steps: int = 0         # a variant: fade a new chunk in from the last command (runtime.splice)
 
     @property
     def period_s(self) -> float:
@@ -76,6 +77,9 @@ class RuntimeConfig:
         for name, v in (("chunk_deadline_s", self.deadline_s), ("ideal_deadline_s", self.ideal_deadline_s)):
             if not (v is not None and np.isfinite(v) and v > 0):
                 raise ValueError(f"RuntimeConfig.{name} must be a positive number of seconds, got {v}")
+        if isinstance(self.splice_blend_steps, bool) or not isinstance(self.splice_blend_steps, int) \
+                or self.splice_blend_steps < 0:
+            raise ValueError(f"RuntimeConfig.splice_blend_steps must be an int >= 0, got {self.splice_blend_steps!r}")
         if isinstance(self.max_missed_deadlines, bool) or not isinstance(self.max_missed_deadlines, int) \
                 or self.max_missed_deadlines < 1:
             raise ValueError(f"RuntimeConfig.max_missed_deadlines must be an int >= 1, "

@@ -54,6 +54,7 @@ from fawam.runtime.events import EventLog
 from fawam.runtime.hook import StepView
 from fawam.runtime.policy import ChunkWorker, PolicyHungError, reset_policy
 from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
+from fawam.runtime.splice import blend_splice
 from fawam.runtime.summary import rollout_summary
 from fawam.runtime.timing import ChunkTiming
 
@@ -180,6 +181,7 @@ class ControlLoop:
         self.chunk: Chunk | None = None
         self.residual: Residual | None = None
         self._hooked: np.ndarray | None = None   # the hook's command for the current action step
+        self._last_base: np.ndarray | None = None  # the chunk action of the last tick that had one
         self.next_request_tick = 0
         self.request_tick = -1
         self.request_obs_tick = -1
@@ -235,6 +237,7 @@ class ControlLoop:
         if k % t["corrector"] == 0:
             self._correct()
         base, step = self._base()
+        self._last_base = base if base is not None else self._last_base
         executed = base
         if base is not None and self.residual is not None and self.residual.rows is not None \
                 and self.residual.chunk_id == self.chunk.id and 0 <= step - self.residual.step < len(self.residual.rows):
@@ -384,6 +387,10 @@ class ControlLoop:
             self.counts["chunks_rejected"] += 1
             self._emit("chunk_arrival", status="rejected", reason=problem, **info)
             return
+        start = self._step_of(Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k,
+                                    self.request_obs_time_s))
+        if self.config.splice_blend_steps and self._last_base is not None:
+            actions = blend_splice(actions, self._last_base, start, self.config.splice_blend_steps)
         for a in (actions, wrenches):
             if a is not None:
                 a.setflags(write=False)     # handed to the corrector and the hook as is
