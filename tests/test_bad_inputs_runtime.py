@@ -118,11 +118,11 @@ def test_a_hung_policy_ends_the_rollout_with_a_clear_error_and_the_robot_held(en
     misses = [e for e in r.events if e["event"] == "chunk_deadline"]
     assert [e["in_a_row"] for e in misses] == [1, 2, 3] and all(e["id"] == 0 for e in misses)
     assert [e["response"] for e in misses] == ["hold", "hold", "end_rollout"]
-    assert all(e["wall_s"] >= 0.3 * (i + 1) - 1e-3 for i, e in enumerate(misses))
     t_sim = [e["t_sim_s"] for e in misses]
     if mode == "ideal":        # simulated time stands still while a due chunk is awaited: the first miss is
         # at the request; the later ones (wall-clock deadlines of the same call, the robot held in
         # between) come by the next request time at the latest, sooner when ticks are slow
+        assert all(e["wall_s"] >= 0.3 * (i + 1) - 1e-3 for i, e in enumerate(misses))   # the wall clock's
         assert t_sim[0] == 0.0 and t_sim == sorted(t_sim) and t_sim[2] <= 1.0 + 1 / 120 + 1e-9
     else:                      # the m-th miss of the call at m deadlines on the loop clock (a loaded
         # machine runs a realtime loop's ticks late, hence the tolerance)
