@@ -5,14 +5,14 @@
 2. Unless `--no-fawam`: FAWAM is trained inside the demo on a cut-down budget and closes the
    loop on the task: `demos` noisy-geometry force-feedback demonstrations are collected, stages
    0-2 of the `small` preset run with their step counts cut to DEMO_STEPS (about 7 minutes on 2
-   cores, against about 40 for the preset), and the trained policy drives one held-out episode
+   cores, against about 40 for the preset's), and the trained policy drives one held-out episode
    (evaluation seed 1,000,000) through the runtime (`fawam eval`: 120 Hz wrench, 1 Hz chunks,
    the safety layer). Its video shows the three views, the measured force beside the decoder's
    predicted wrench, and the gate with its threshold.
 
 Every step resumes: a rerun with the same `--out` skips the finished demonstrations, stages and
 episode. The cut-down policy is a demonstration of the machinery, not of the paper's numbers: it
-sees one task and a tenth of the training, and its outcome is reported as it is.
+sees one task and a fifth of the training or less, and its outcome is reported as it is.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import TASK_NAMES
 
-# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 1500).
+# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 3000).
 DEMO_STEPS = {"ae": 150, "video": 300, "action": 600}
 DEMO_STAGE = dict(log_every=10, ckpt_every=100, eval_every=100_000)
 

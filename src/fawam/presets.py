@@ -378,9 +378,9 @@ TRAIN_PRESETS = {
                        log_every=10, ckpt_every=200, ae_frame_stride=12),
         video=StageConfig(steps=1800, batch_size=16, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=300,
                           eval_every=300),
-        action=StageConfig(steps=1500, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
+        action=StageConfig(steps=3000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
                            eval_every=250),
-        vla=StageConfig(steps=1500, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
+        vla=StageConfig(steps=3000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
                         eval_every=250),
         action_steps=10, video_steps=10),
     "paper": TrainPreset(
