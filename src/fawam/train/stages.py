@@ -172,7 +172,7 @@ def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int, collect: 
                       f"e.g. `{collect} --task <task> --episodes {heldout_every}`.", NoHeldOutWarning, stacklevel=3)
 
 
-def _episodes(opts, windows):
+def stage_episodes(opts, windows):
     """(train, held-out, skipped): skipped are the damaged episodes left out, (path, reason) each."""
     skipped: list = []
     train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task, skipped)
@@ -202,7 +202,7 @@ def _instructions(refs: list[EpisodeRef]) -> dict:
     return out
 
 
-def _base_config(opts, preset, windows, tp, cfg, train, held, skipped) -> dict:
+def base_config(opts, preset, windows, tp, cfg, train, held, skipped) -> dict:
     return {"stage": opts.stage, "preset": opts.preset, "model": preset.to_dict(), "windows": windows.to_dict(),
             "instructions": _instructions(train + held),
             "sampling": {"action_steps": tp.action_steps, "video_steps": tp.video_steps},
@@ -229,7 +229,7 @@ def latent_cache(opts, windows, autoencoder) -> LatentCache:
                        windows.latent_stride)
 
 
-def _load_previous(opts, prev: str, preset: ModelPreset, windows: WindowConfig, modules: dict, compare: list):
+def load_previous(opts, prev: str, preset: ModelPreset, windows: WindowConfig, modules: dict, compare: list):
     """Load the previous stage's checkpoint into `modules`, refusing one of another configuration."""
     path = Path(opts.init) if opts.init else Path(opts.out) / prev / "final"
     if not path.is_dir():
@@ -263,12 +263,12 @@ def build_stage(opts: RunOptions, progress=None) -> Stage:
 
 def _ae_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = _episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows)
     torch.manual_seed(cfg.seed)
     ae = ConvAutoencoder(preset.autoencoder)
     train_pool = ImagePool(train, windows.cameras, cfg.ae_frame_stride, progress)
     val_pool = ImagePool(held, windows.cameras, cfg.ae_frame_stride * 4) if held else None
-    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
+    config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
 
     def finish(trained: ConvAutoencoder, rank: int = 0, world: int = 1):
         # Every process encodes its share of the episodes (files are written atomically).
@@ -283,9 +283,9 @@ def _ae_stage(opts, progress):
 
 def _video_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = _episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows)
     ae = ConvAutoencoder(preset.autoencoder)
-    src, _, _ = _load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
+    src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
     cache = latent_cache(opts, windows, ae)
     latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
     normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
@@ -294,7 +294,7 @@ def _video_stage(opts, progress):
     val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1, with_actions=False) if held else None
     torch.manual_seed(cfg.seed)
     video = VideoDiT(preset.video)
-    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
+    config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
     return Stage("video", config, VideoTrain(video), "video", {"autoencoder": ae}, train_data, val_data, normalizer,
                  cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
@@ -303,12 +303,12 @@ def _video_stage(opts, progress):
 
 def _action_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = _episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows)
     ae, video = ConvAutoencoder(preset.autoencoder), VideoDiT(preset.video)
     video_fields = ["model.autoencoder", "model.video", "windows.memory_frames", "windows.future_frames",
                     "windows.memory_stride", "windows.future_stride", "windows.cameras", "windows.tasks",
                     "windows.instruction_len"]
-    src, saved, prev_norm = _load_previous(opts, "video", preset, windows, {"autoencoder": ae, "video": video},
+    src, saved, prev_norm = load_previous(opts, "video", preset, windows, {"autoencoder": ae, "video": video},
                                            video_fields)
     if prev_norm is None or "latent" not in prev_norm:
         raise ValueError(f"{src} has no latent statistics; it is not a finished video-stage checkpoint")
@@ -322,7 +322,7 @@ def _action_stage(opts, progress):
     val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
     torch.manual_seed(cfg.seed)
     action = ActionDiT(preset.action)
-    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
+    config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {**saved.get("sources", {}),
                          "video": {"path": str(src), "weights": weights_id(video.state_dict())}}
     keys = ("loss", "action", "force") if preset.action.predict_wrench else ("loss", "action")

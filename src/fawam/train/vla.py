@@ -20,7 +20,7 @@ from fawam.models import ConvAutoencoder, Vla
 from fawam.policies.checkpoint import weights_id
 from fawam.presets import vla_preset
 from fawam.train.data import LatentWindows, latent_stats, per_sample_draws, window_stats
-from fawam.train.stages import (Stage, _base_config, _episodes, _load_previous, encode_episode_fn, latent_cache,
+from fawam.train.stages import (Stage, base_config, encode_episode_fn, latent_cache, load_previous, stage_episodes,
                                 resolve)
 
 
@@ -43,9 +43,9 @@ class VlaTrain(nn.Module):
 def vla_stage(opts, progress=None) -> Stage:
     preset, windows, tp, cfg = resolve(opts)
     model = vla_preset(opts.preset, opts.vla_force, windows)
-    train, held, skipped = _episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows)
     ae = ConvAutoencoder(model.autoencoder)
-    src, _, _ = _load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
+    src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
     cache = latent_cache(opts, windows, ae)
     latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
     normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
@@ -56,7 +56,7 @@ def vla_stage(opts, progress=None) -> Stage:
     val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
     torch.manual_seed(cfg.seed)
     vla = Vla(model.vla)
-    config = _base_config(opts, preset, windows, tp, cfg, train, held, skipped)
+    config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["model"] = model.to_dict()
     config["sampling"] = {"action_steps": tp.action_steps}
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
