@@ -96,3 +96,33 @@ def test_a_task_without_hooks_wants_no_contact_and_has_no_place():
 
 def _same(a: dict, b: dict) -> bool:
     return all(np.allclose(np.asarray(a[k], dtype=float), np.asarray(b[k], dtype=float)) for k in a)
+
+
+def _run_on_episode(run_on: bool, lift_after_success: bool = False):
+    env = make_env("erase_whiteboard", render=False, run_on=run_on)
+    expert = make_expert("erase_whiteboard", env, seed=3)
+    obs, info = env.reset(seed=3)
+    expert.reset(obs, info)
+    while True:
+        action = expert.act(obs)
+        if lift_after_success and info["success"]:
+            action = env.home_pose.copy()
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return env, info, truncated
+
+
+def test_demonstrations_run_on_after_success_and_evaluation_ends_at_it():
+    env, ended, _ = _run_on_episode(False)
+    assert ended["success"] and ended["t_s"] == pytest.approx(ended["success_t_s"])
+    env, info, truncated = _run_on_episode(True)
+    assert info["success"] and info["failure_reason"] is None and not truncated
+    assert info["success_t_s"] == pytest.approx(ended["success_t_s"])       # same physics up to success
+    assert info["t_s"] - info["success_t_s"] == pytest.approx(env.run_on_s, abs=1.0 / 30)
+    assert make_env("peel_cucumber", render=False, run_on=True).run_on_s == 0.0   # only stroking tasks run on
+
+
+def test_a_failure_rule_during_the_run_on_ends_it_without_revoking_success():
+    env, info, _ = _run_on_episode(True, lift_after_success=True)    # lifts off: lost contact after 2 s
+    assert info["success"] and info["failure_reason"] is None
+    assert env.config.lost_contact_s <= info["t_s"] - info["success_t_s"] < env.run_on_s

@@ -40,7 +40,7 @@ class DemoJob:
         from fawam.sim import make_env
 
         return make_env(self.task, image_width=self.image_width, image_height=self.image_height,
-                        perturbation=self.perturbation)
+                        perturbation=self.perturbation, run_on=True)
 
     def run_episode(self, env, index: int) -> dict:
         return collect_demo_episode(env, self, index)

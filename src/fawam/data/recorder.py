@@ -120,6 +120,8 @@ class Recorder:
             "success": bool(last.get("success", False)),
             "failure_reason": last.get("failure_reason"),
             "duration_s": float(last["t_s"]) - float(first["t_s"]),
+            "time_to_success_s": (None if last.get("success_t_s") is None
+                                  else float(last["success_t_s"]) - float(first["t_s"])),
             "final_progress": float(last.get("progress", np.nan)),
             "max_contact_force_n": float(np.max(wrench["contact_force_n"])) if len(wrench["t_s"]) else 0.0,
             "variation": dict(first.get("variation") or {}),

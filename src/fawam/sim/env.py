@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import string
-from dataclasses import dataclass, field, fields
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: no helper threads, measured fastest here
@@ -29,68 +28,15 @@ import numpy as np
 from gymnasium import spaces
 
 from fawam.signal import Tare, WrenchFilter
+from fawam.sim.config import SimConfig
 from fawam.sim.inputs import check_variation, real_array
-from fawam.sim.robot import JOINTS, ImpedanceGains, ToolSpec, lookat_xyaxes, robot_xml
-from fawam.sim.sensors import WrenchNoise, WrenchSensor
-from fawam.suite import (CAMERAS, CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
+from fawam.sim.robot import JOINTS, ToolSpec, lookat_xyaxes, robot_xml
+from fawam.sim.sensors import WrenchSensor
+from fawam.suite import (CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
                          WRENCH_PER_CONTROL, rotation_matrix)
 
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Settings shared by every task. Saved with every episode."""
-
-    image_width: int = 128
-    image_height: int = 96
-    cameras: tuple[str, ...] = CAMERAS
-    render: bool = True
-    perturbation: bool = False
-    time_limit_s: float = 60.0
-    wrench_history: int = 60               # 0.5 s at 120 Hz, the force encoder's window
-    filter_cutoff_hz: float = 10.0
-    lost_contact_s: float = 2.0
-    noise: WrenchNoise = field(default_factory=WrenchNoise)
-    gains: ImpedanceGains = field(default_factory=ImpedanceGains)
-
-    def validate(self) -> None:
-        if not (16 <= self.image_width <= 256 and 16 <= self.image_height <= 192):
-            raise ValueError(f"image size {self.image_width}x{self.image_height} outside 16x16..256x192")
-        unknown = [c for c in self.cameras if c not in CAMERAS]
-        if unknown or len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"cameras {self.cameras} must be distinct names from {CAMERAS}")
-        if not 1.0 <= self.time_limit_s <= 600.0:
-            raise ValueError(f"time_limit_s={self.time_limit_s} outside [1, 600]")
-        if self.wrench_history < 1:
-            raise ValueError("wrench_history must be >= 1")
-        if not 0 < self.filter_cutoff_hz < WRENCH_HZ / 2:
-            raise ValueError(f"filter_cutoff_hz={self.filter_cutoff_hz} outside (0, {WRENCH_HZ / 2})")
-        self.noise.validate()
-        self.gains.validate()
-
-    def to_dict(self) -> dict:
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            out[f.name] = v.__dict__.copy() if hasattr(v, "__dataclass_fields__") else (list(v) if isinstance(v, tuple) else v)
-        return out
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SimConfig":
-        known = {f.name for f in fields(cls)}
-        extra = set(d) - known
-        if extra:
-            raise ValueError(f"unknown SimConfig keys {sorted(extra)}; valid: {sorted(known)}")
-        kw = dict(d)
-        if "noise" in kw:
-            kw["noise"] = WrenchNoise(**kw["noise"])
-        if "gains" in kw:
-            kw["gains"] = ImpedanceGains(**kw["gains"])
-        if "cameras" in kw:
-            kw["cameras"] = tuple(kw["cameras"])
-        return cls(**kw)
 
 
 class ContactTaskEnv(gym.Env):
@@ -115,6 +61,7 @@ class ContactTaskEnv(gym.Env):
     jam_time_s: float = 0.25         # this for this long (the task reports it via track_jam)
     # The contact's own stiffness, in series with the impedance (measured per task; inf: rigid).
     contact_stiffness_n_per_m: float = np.inf
+    run_on_s: float = 0.0            # how long a demonstration goes on after success (SimConfig.run_on)
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
     workspace_hi = np.array([0.3, 0.3, 0.4, 0.6, 0.6, 0.6])
     home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
@@ -342,6 +289,8 @@ class ContactTaskEnv(gym.Env):
         self._max_contact_n = 0.0
         self._done_reason: str | None = None
         self._success = False
+        self._success_t: float | None = None
+        self._run_on_ended = False
         self._last = self._empty_tick_record()
         self._needs_reset = False
         return self.observation(), self._info(action_clipped=False)
@@ -372,7 +321,12 @@ class ContactTaskEnv(gym.Env):
 
     @property
     def episode_over(self) -> bool:
-        return self._success or self._done_reason is not None
+        if self._done_reason is not None:
+            return True
+        if not self._success:
+            return False
+        run_on_s = self.run_on_s if self.config.run_on else 0.0
+        return self._run_on_ended or self.t_s - self._success_t >= run_on_s - 1e-9
 
     def _check_can_advance(self, call: str) -> None:
         if self._needs_reset:
@@ -410,14 +364,18 @@ class ContactTaskEnv(gym.Env):
         self._check_common(contact_n)
         if not self.episode_over and self._jam_s >= self.jam_time_s:
             self._done_reason = "jammed"
-        if not self.episode_over:
+        if not self._success and not self.episode_over:
             self._success, self._done_reason = self.task_status()
+            if self._success:
+                self._success_t = self.t_s
         self._tick_contacts = None
-        terminated = self.episode_over
         truncated = False
-        if not terminated and self.t_s >= self.config.time_limit_s - 1e-9:
+        if not self.episode_over and self.t_s >= self.config.time_limit_s - 1e-9:
             truncated = True
             self._done_reason = "timeout"
+        if self._success and self._done_reason is not None:   # a rule fired during the run-on: it ends
+            self._done_reason, self._run_on_ended, truncated = None, True, False
+        terminated = self.episode_over and not truncated
         return {"t_s": self.t_s, "wrench_raw": raw, "wrench_filtered": filt, "contact_force_n": contact_n,
                 "success": bool(self._success), "failure_reason": self._done_reason,
                 "terminated": terminated, "truncated": truncated}
@@ -485,6 +443,7 @@ class ContactTaskEnv(gym.Env):
 
     def _info(self, action_clipped: bool) -> dict:
         return {"t_s": self.t_s, "success": bool(self._success), "failure_reason": self._done_reason,
+                "success_t_s": self._success_t,
                 "progress": float(self.progress()), "action_clipped": action_clipped,
                 "in_contact": bool(self._last["contact_force_n"][-1] > CONTACT_THRESHOLD_N),
                 "max_contact_force_n": float(self._max_contact_n), "variation": dict(self.variation),

@@ -49,6 +49,7 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     min_speed_m_s = 0.01
     erase_time_s = 0.12        # time under the eraser, in band and moving, to clear a cell
     success_fraction = 0.95
+    run_on_s = 4.0             # a demonstration shows the turn after its stroke, into the next lane
     max_force_n = 60.0
     workspace_lo = np.array([-0.28, -0.2, 0.05, -0.5, -0.5, -0.5])
     workspace_hi = np.array([0.28, 0.2, 0.4, 0.5, 0.5, 0.5])

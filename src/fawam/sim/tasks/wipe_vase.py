@@ -80,6 +80,7 @@ class WipeVaseEnv(ContactTaskEnv):
     min_speed_m_s = 0.01
     clean_time_s = 0.15        # wiping time, in band and moving, to clear a cell
     success_fraction = 0.95
+    run_on_s = 4.0             # a demonstration shows the turn after its stroke, into the next lane
     max_force_n = 40.0
     workspace_lo = np.array([-0.28, -0.2, 0.08, -0.7, -0.7, -0.7])
     workspace_hi = np.array([0.28, 0.2, 0.45, 0.7, 0.7, 0.7])
@@ -211,7 +212,8 @@ class WipeVaseEnv(ContactTaskEnv):
 class WipeVaseExpert(Expert):
     """Wipes three lanes along the vase axis (the top line and 22 degrees either side of it),
     keeping the sponge normal to the (estimated) curved surface and pressing 9 N; it slides
-    around the circumference from one lane to the next without lifting, then lifts off."""
+    around the circumference from one lane to the next without lifting, back over the lanes
+    once more, then lifts off."""
 
     force_des_n = 9.0
     speed_m_s = 0.06
@@ -221,7 +223,8 @@ class WipeVaseExpert(Expert):
     lift_speed_m_s = 0.05
     clearance_m = 0.03
     stroke_x = (-0.095, 0.095)
-    lanes_phi = np.deg2rad(np.array([-22.0, 0.0, 22.0]))
+    # Boustrophedon over the three lanes and back (a cell the first pass missed gets another).
+    lanes_phi = np.deg2rad(np.array([-22.0, 0.0, 22.0, 0.0, -22.0, 0.0, 22.0]))
     settle_s = 0.3
     touch_n = 2.0
 
