@@ -25,7 +25,7 @@ from pathlib import Path
 from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import TASK_NAMES
 
-# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 3000).
+# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 6000).
 DEMO_STEPS = {"ae": 150, "video": 300, "action": 600}
 DEMO_STAGE = dict(log_every=10, ckpt_every=100, eval_every=100_000)
 
