@@ -104,3 +104,17 @@ def test_killed_collection_resumes_without_duplicates_or_half_episodes(tmp_path)
     eps = [load_episode(p, images=False) for p in store.episodes(TASK)]
     assert [e.meta["seed"] for e in eps] == [0, 1, 2]
     assert f"{len(first)} skipped" in rerun.stdout
+
+
+def test_dart_noise_moves_the_executed_pose_and_keeps_the_expert_command_as_the_label(tmp_path):
+    root = tmp_path / "demos"
+    collect("erase_whiteboard", 1, root, workers=1, progress=False, image_width=32, image_height=24,
+            action_noise_m=0.005)
+    ep = load_episode(root / "erase_whiteboard" / "episode_000000", images=False)
+    label, executed = ep.streams["frames"]["action"], ep.streams["frames"]["executed_action"]
+    offset = executed[:, :3] - label[:, :3]
+    assert ep.meta["action_noise_m"] == 0.005
+    assert 0.002 < offset.std() < 0.008 and np.allclose(executed[:, 3:], label[:, 3:])
+    with pytest.raises(ValueError, match="collected with"):   # no mixing settings under one root
+        collect("erase_whiteboard", 1, root, workers=1, progress=False, image_width=32, image_height=24,
+                action_noise_m=0.003)

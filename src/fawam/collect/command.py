@@ -50,6 +50,9 @@ class CollectCommand:
     image_width: int = field(default=128, metadata=_help("camera image width in pixels"))
     image_height: int = field(default=96, metadata=_help("camera image height in pixels"))
     perturbation: bool = field(default=False, metadata=_help("apply the task's mid-episode perturbation"))
+    action_noise_m: float | None = field(default=None, metadata=_help(
+        "demonstrations: std (m) of the drift injected into the executed expert position, the expert's own "
+        "command stays the label (DART; default: the preset's, else 0)"))
     progress: bool = field(default=True, metadata=_help("progress bar and per-task summary while collecting"))
     json: str | None = field(default=None, metadata=_help("write the per-task summaries here"))
     repair: bool = field(default=False, metadata=_help(
@@ -93,11 +96,11 @@ def _each_task(tasks, collect_task) -> dict[str, dict]:
 def _demos(cmd: CollectCommand) -> dict[str, dict]:
     if cmd.preset:
         return demos.collect_preset(cmd.preset, cmd.tasks, cmd.root, workers=cmd.workers, progress=cmd.progress,
-                                    mode=cmd.mode, repair=cmd.repair)
+                                    mode=cmd.mode, repair=cmd.repair, action_noise_m=cmd.action_noise_m)
     return _each_task(cmd.tasks, lambda task: demos.collect(
         task, cmd.episodes, cmd.root, workers=cmd.workers, first_seed=cmd.first_seed or 0, mode=cmd.mode,
         image_width=cmd.image_width, image_height=cmd.image_height, perturbation=cmd.perturbation,
-        progress=cmd.progress, repair=cmd.repair))
+        progress=cmd.progress, repair=cmd.repair, action_noise_m=cmd.action_noise_m or 0.0))
 
 
 def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, dict]:

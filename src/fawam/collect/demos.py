@@ -21,6 +21,7 @@ from fawam.sim.experts import EXPERT_MODES
 from fawam.sim.rollout import expert_seed  # imports no mujoco: the parent never does
 
 DEFAULT_ROOT = "data/demos"
+ACTION_NOISE_TAU_S = 0.5   # correlation time of the injected noise: drifts, not jitter
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class DemoJob:
     image_height: int
     perturbation: bool
     provenance: dict
+    action_noise_m: float = 0.0     # DART: std of the OU offset on the executed position (0: none)
 
     def make_env(self):
         from fawam.sim import make_env
@@ -47,7 +49,8 @@ class DemoJob:
 
     def expected_meta(self, index: int) -> dict:
         return {"seed": self.first_seed + index, "expert_mode": self.mode, "perturbation": self.perturbation,
-                "image_size": {"width": self.image_width, "height": self.image_height}}
+                "image_size": {"width": self.image_width, "height": self.image_height},
+                **({"action_noise_m": self.action_noise_m} if self.action_noise_m else {})}  # older stores: none
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {}
@@ -61,15 +64,18 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
     from fawam.data.store import write_episode
     from fawam.sim import make_expert
     from fawam.suite import CONTROL_HZ, WRENCH_HZ
-    from fawam.sim.rollout import run_expert_episode
+    from fawam.sim.rollout import ActionNoise, run_expert_episode
 
     seed = job.first_seed + index
     t0 = time.perf_counter()
     expert = make_expert(job.task, env, mode=job.mode, seed=expert_seed(seed))
     meta = {"task": job.task, "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
-            "expert_seed": expert_seed(seed)}
+            "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m}
     rec = Recorder(env, seed=seed, mode=job.mode, index=index, meta=meta, wrench_hz=WRENCH_HZ, frame_hz=CONTROL_HZ)
-    run_expert_episode(env, expert, seed, on_step=rec)
+    noise = None
+    if job.action_noise_m > 0:
+        noise = ActionNoise(job.action_noise_m, ACTION_NOISE_TAU_S, seed, env.unwrapped.dt_s)
+    run_expert_episode(env, expert, seed, on_step=rec, noise=noise)
     t_sim = time.perf_counter() - t0
     episode = rec.episode()
     path = write_episode(job.root, episode)
@@ -81,7 +87,8 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
 
 def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2, first_seed: int = 0,
             mode: str = "privileged", image_width: int = 128, image_height: int = 96,
-            perturbation: bool = False, progress: bool = True, repair: bool = False) -> dict:
+            perturbation: bool = False, progress: bool = True, repair: bool = False,
+            action_noise_m: float = 0.0) -> dict:
     """Collect demonstrations 0..episodes-1 of `task` under `root`, skipping complete ones
     (`repair`: damaged ones are removed and collected again)."""
     from fawam.data.store import provenance
@@ -91,19 +98,24 @@ def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2,
         raise ValueError(f"unknown task {task!r}; valid: {list(TASKS)}")
     if mode not in EXPERT_MODES:
         raise ValueError(f"unknown expert mode {mode!r}; valid: {EXPERT_MODES}")
-    job = DemoJob(task, str(root), first_seed, mode, image_width, image_height, perturbation, provenance())
+    if not 0.0 <= action_noise_m <= 0.02:
+        raise ValueError(f"action_noise_m={action_noise_m} outside [0, 0.02] m")
+    job = DemoJob(task, str(root), first_seed, mode, image_width, image_height, perturbation, provenance(),
+                  action_noise_m)
     return collect_episodes(job, episodes, workers, progress=progress, fmt=format_summary, repair=repair)
 
 
 def collect_preset(preset: str, tasks=None, root: str | os.PathLike = DEFAULT_ROOT, workers: int = 2,
-                   progress: bool = True, mode: str = "privileged", repair: bool = False) -> dict[str, dict]:
+                   progress: bool = True, mode: str = "privileged", repair: bool = False,
+                   action_noise_m: float | None = None) -> dict[str, dict]:
     """Collect the demonstrations of a COLLECT_PRESETS entry for `tasks` (default: every task)."""
     p = get_preset(COLLECT_PRESETS, preset)
     out = {}
     for task in (tasks or TASK_NAMES):
         out[task] = collect(task, p.demos_per_task, root, workers=workers, first_seed=p.first_seed, mode=mode,
                             image_width=p.image_width, image_height=p.image_height, progress=progress,
-                            repair=repair)
+                            repair=repair,
+                            action_noise_m=p.action_noise_m if action_noise_m is None else action_noise_m)
         if out[task]["interrupted"]:
             break
     return out
