@@ -113,7 +113,7 @@ def test_dart_noise_moves_the_executed_pose_and_keeps_the_expert_command_as_the_
     ep = load_episode(root / "erase_whiteboard" / "episode_000000", images=False)
     label, executed = ep.streams["frames"]["action"], ep.streams["frames"]["executed_action"]
     offset = executed[:, :3] - label[:, :3]
-    assert ep.meta["action_noise_m"] == 0.005
+    assert ep.meta["action_noise_m"] == ep.meta["action_noise_std_m"] == 0.005   # Erase: scale 1
     assert 0.002 < offset.std() < 0.008 and np.allclose(executed[:, 3:], label[:, 3:])
     with pytest.raises(ValueError, match="collected with"):   # no mixing settings under one root
         collect("erase_whiteboard", 1, root, workers=1, progress=False, image_width=32, image_height=24,

@@ -69,12 +69,11 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
     seed = job.first_seed + index
     t0 = time.perf_counter()
     expert = make_expert(job.task, env, mode=job.mode, seed=expert_seed(seed))
+    std_m = job.action_noise_m * env.unwrapped.action_noise_scale     # the task scales it (Pivot Box: 1/3)
+    noise = ActionNoise(std_m, ACTION_NOISE_TAU_S, seed, env.unwrapped.dt_s) if std_m > 0 else None
     meta = {"task": job.task, "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
-            "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m}
+            "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m, "action_noise_std_m": std_m}
     rec = Recorder(env, seed=seed, mode=job.mode, index=index, meta=meta, wrench_hz=WRENCH_HZ, frame_hz=CONTROL_HZ)
-    noise = None
-    if job.action_noise_m > 0:
-        noise = ActionNoise(job.action_noise_m, ACTION_NOISE_TAU_S, seed, env.unwrapped.dt_s)
     run_expert_episode(env, expert, seed, on_step=rec, noise=noise)
     t_sim = time.perf_counter() - t0
     episode = rec.episode()

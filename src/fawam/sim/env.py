@@ -62,6 +62,7 @@ class ContactTaskEnv(gym.Env):
     # The contact's own stiffness, in series with the impedance (measured per task; inf: rigid).
     contact_stiffness_n_per_m: float = np.inf
     run_on_s: float = 0.0            # how long a demonstration goes on after success (SimConfig.run_on)
+    action_noise_scale: float = 1.0  # of the DART drift injected into demonstrations (fawam.sim.rollout)
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
     workspace_hi = np.array([0.3, 0.3, 0.4, 0.6, 0.6, 0.6])
     home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])

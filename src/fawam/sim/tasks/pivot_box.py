@@ -70,6 +70,9 @@ def rot_xz(theta: float, p: np.ndarray) -> np.ndarray:
 
 
 class PivotBoxEnv(ContactTaskEnv):
+    # The finger must stay within ~5 mm of its planned height on the end face: 4 mm of injected
+    # drift fails 6 of 8 force-feedback demonstrations, 2 mm 2 of 8 (noisy_force, seeds 0-7).
+    action_noise_scale = 1.0 / 3.0
     task_name = "pivot_box"
     instruction = "push the box against the stop and pivot it upright"
     variation_ranges = {"stop_x_m": (-0.02, 0.02), "gap_m": (0.005, 0.03), "box_y_m": (-0.02, 0.02)}
