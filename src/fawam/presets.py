@@ -56,9 +56,9 @@ class CollectPreset:
 
 
 COLLECT_PRESETS = {
-    "tiny": CollectPreset(demos_per_task=3, image_width=128, image_height=96, action_noise_m=0.006),
-    "small": CollectPreset(demos_per_task=90, image_width=128, image_height=96, action_noise_m=0.006),
-    "paper": CollectPreset(demos_per_task=90, image_width=256, image_height=192, action_noise_m=0.006),
+    "tiny": CollectPreset(demos_per_task=3, image_width=128, image_height=96),
+    "small": CollectPreset(demos_per_task=90, image_width=128, image_height=96),
+    "paper": CollectPreset(demos_per_task=90, image_width=256, image_height=192),
 }
 
 # Seeds: demonstrations from 0, intervention episodes from INTERVENTION_FIRST_SEED, evaluation from
