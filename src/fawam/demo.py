@@ -12,7 +12,7 @@
 
 Every step resumes: a rerun with the same `--out` skips the finished demonstrations, stages and
 episode. The cut-down policy is a demonstration of the machinery, not of the paper's numbers: it
-sees one task and a fifth of the training or less, and its outcome is reported as it is.
+sees one task and a tenth of the training or less, and its outcome is reported as it is.
 """
 
 from __future__ import annotations
