@@ -12,7 +12,8 @@
 
 Every step resumes: a rerun with the same `--out` skips the finished demonstrations, stages and
 episode. The cut-down policy is a demonstration of the machinery, not of the paper's numbers: it
-sees one task and a tenth of the training or less, and its outcome is reported as it is.
+sees one task and 150 / 300 / 600 of the preset's 600 / 1800 / 9000 steps, and its outcome is
+reported as it is.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pathlib import Path
 from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import TASK_NAMES
 
-# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 6000).
+# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 9000).
 DEMO_STEPS = {"ae": 150, "video": 300, "action": 600}
 DEMO_STAGE = dict(log_every=10, ckpt_every=100, eval_every=100_000)
 

@@ -379,11 +379,12 @@ TRAIN_PRESETS = {
                        log_every=10, ckpt_every=200, ae_frame_stride=12),
         video=StageConfig(steps=1800, batch_size=16, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=300,
                           eval_every=300),
-        # Action (and, the same budget, VLA) steps: held-out closed-loop success was 31% at 1500, 42-44%
-        # at 3000 and 76% at 6000 (README "Trained FAWAM in closed loop"); the loss was still falling.
-        action=StageConfig(steps=6000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
+        # Action (and, the same budget, VLA) steps: held-out closed-loop success without the corrector
+        # was 31% at 1500, 42-44% at 3000, 76% at 6000 and 90% at 9000 (README "Trained FAWAM in
+        # closed loop"); the held-out loss was still falling (0.306, 0.248, 0.199).
+        action=StageConfig(steps=9000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
                            eval_every=250),
-        vla=StageConfig(steps=6000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
+        vla=StageConfig(steps=9000, batch_size=32, lr=3e-4, warmup_steps=100, log_every=10, ckpt_every=250,
                         eval_every=250),
         action_steps=10, video_steps=10),
     "paper": TrainPreset(
