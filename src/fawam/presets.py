@@ -52,7 +52,6 @@ class CollectPreset:
     image_width: int
     image_height: int
     first_seed: int = 0          # demonstration seeds: first_seed .. first_seed + demos - 1
-    action_noise_m: float = 0.0  # DART noise on the executed expert position (fawam.sim.rollout.ActionNoise)
 
 
 COLLECT_PRESETS = {

@@ -50,9 +50,9 @@ class CollectCommand:
     image_width: int = field(default=128, metadata=_help("camera image width in pixels"))
     image_height: int = field(default=96, metadata=_help("camera image height in pixels"))
     perturbation: bool = field(default=False, metadata=_help("apply the task's mid-episode perturbation"))
-    action_noise_m: float | None = field(default=None, metadata=_help(
+    action_noise_m: float = field(default=0.0, metadata=_help(
         "demonstrations: std (m) of the drift injected into the executed expert position, the expert's own "
-        "command stays the label (DART; default: the preset's, else 0)"))
+        "command stays the label (DART; default 0: none)"))
     progress: bool = field(default=True, metadata=_help("progress bar and per-task summary while collecting"))
     json: str | None = field(default=None, metadata=_help("write the per-task summaries here"))
     repair: bool = field(default=False, metadata=_help(
@@ -100,7 +100,7 @@ def _demos(cmd: CollectCommand) -> dict[str, dict]:
     return _each_task(cmd.tasks, lambda task: demos.collect(
         task, cmd.episodes, cmd.root, workers=cmd.workers, first_seed=cmd.first_seed or 0, mode=cmd.mode,
         image_width=cmd.image_width, image_height=cmd.image_height, perturbation=cmd.perturbation,
-        progress=cmd.progress, repair=cmd.repair, action_noise_m=cmd.action_noise_m or 0.0))
+        progress=cmd.progress, repair=cmd.repair, action_noise_m=cmd.action_noise_m))
 
 
 def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, dict]:

@@ -106,15 +106,14 @@ def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2,
 
 def collect_preset(preset: str, tasks=None, root: str | os.PathLike = DEFAULT_ROOT, workers: int = 2,
                    progress: bool = True, mode: str = "privileged", repair: bool = False,
-                   action_noise_m: float | None = None) -> dict[str, dict]:
+                   action_noise_m: float = 0.0) -> dict[str, dict]:
     """Collect the demonstrations of a COLLECT_PRESETS entry for `tasks` (default: every task)."""
     p = get_preset(COLLECT_PRESETS, preset)
     out = {}
     for task in (tasks or TASK_NAMES):
         out[task] = collect(task, p.demos_per_task, root, workers=workers, first_seed=p.first_seed, mode=mode,
                             image_width=p.image_width, image_height=p.image_height, progress=progress,
-                            repair=repair,
-                            action_noise_m=p.action_noise_m if action_noise_m is None else action_noise_m)
+                            repair=repair, action_noise_m=action_noise_m)
         if out[task]["interrupted"]:
             break
     return out
