@@ -46,3 +46,39 @@ def test_box_upright_rule_reads_the_box_angle():
     env.reset(seed=0)
     assert abs(env.box_angle()) < np.deg2rad(5)  # lying flat at the start
     assert env.task_status() == (False, None)
+
+
+def test_the_operator_sees_nothing_abnormal_along_the_privileged_experts_episode():
+    # The expert touches the box top (behind the end face's plane, above it) before it pushes the
+    # face, and eases its push past ~48 degrees: neither is abnormal contact, so a simulated
+    # operator watching a nominal episode never holds an abnormal reading longer than its
+    # shortest reaction time (0.2 s).
+    from fawam.sim.operator import InterventionOperator
+
+    env = PivotBoxEnv(render=False)
+    op = InterventionOperator(env, seed=1)
+    spans, run_s, bands = [], 0.0, set()
+
+    def on_step(obs, action, info):
+        nonlocal run_s
+        if action is None:
+            return
+        bands.add(env.force_band_n[0])
+        kind = op.abnormal(float(env._last["contact_force_n"][-1]))
+        run_s = run_s + env.dt_s if kind else 0.0
+        if run_s > 0.2:
+            spans.append((kind, round(env.t_s, 2)))
+
+    from fawam.sim.rollout import expert_seed
+    expert = PivotBoxExpert(env, ExpertConfig(mode="privileged"), seed=expert_seed(500007))
+    info = run_expert_episode(env, expert, seed=500007, on_step=on_step)
+    assert info["success"]
+    assert not spans, spans
+    assert {0.0, 5.0, 2.0} <= bands        # over the box: none wanted; on the face: 5 N, easing: 2 N
+
+
+def test_a_push_is_wanted_only_with_the_finger_in_front_of_the_end_face():
+    env = PivotBoxEnv(render=False)
+    env.reset(seed=0)
+    assert env.force_band_n[0] == 0.0 and env.contact_place_error()[0] == 0.0   # starts above the box
+    assert env._finger_before_face() is False

@@ -78,7 +78,8 @@ def test_every_task_gives_the_operator_its_force_band_target_and_contact_gap(tas
     env = make_env(task, render=False)
     env.reset(seed=0)
     lo, hi = env.force_band_n
-    assert 0 < lo < env.nominal_force_n < hi < env.max_force_n
+    # Pivot Box starts with the finger above the box: no push on the end face is wanted yet
+    assert (0 < lo if task != "pivot_box" else lo == 0) and lo < env.nominal_force_n < hi < env.max_force_n
     gap, normal = env.contact_gap()
     assert gap > 0.0 and np.linalg.norm(normal) == pytest.approx(1.0)   # the tool starts above the surface
     err, direction = env.contact_place_error()

@@ -50,6 +50,10 @@ from fawam.sim.experts import Expert, measured_force_world
 from fawam.sim.robot import ToolSpec
 from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
+# The finger's push height on the end face matters until the box has turned this far; past it
+# the finger rolls down the face as the box turns (the privileged expert's sits 3 mm low at 8-18
+# degrees and succeeds), so the place is no longer judged.
+PLACE_UNTIL_RAD = np.deg2rad(5.0)
 BOX_HALF = (0.06, 0.05, 0.035)      # lying: length along x, depth along y, thickness along z
 BOX_MASS_KG = 1.8
 BOX_DAMPING = 0.02                  # the sand inside dissipates: N s/m and N m s/rad on the free joint
@@ -241,17 +245,33 @@ class PivotBoxEnv(ContactTaskEnv):
 
     # ---- the simulated operator's contact reference (fawam.sim.operator) ------------------------
     # The task's rules have no force band; the operator's follows the expert's plan: push 14 N
-    # (sliding needs ~9 N, pivoting ~15 N, 17 N jams), ease to 6 N past 40 degrees, and want no
-    # push at all past 60 degrees, where the box must drop over on its own.
+    # (sliding needs ~9 N, pivoting ~15 N, 17 N jams), ease to 6 N past ~48 degrees of the true
+    # box angle (the expert's own angle estimate, read off its finger, lags the box by ~8 degrees:
+    # it eases at its 40), and want no push at all past 60 degrees, where the box must drop over
+    # on its own. The band's edges move with that easing, so that the privileged expert's nominal
+    # episode is never abnormal for longer than a reaction time. While the box still
+    # lies and the finger is over it (above its top face, or behind the end face's plane: the
+    # expert's touch on the box top), no push on the end face is wanted yet (lower edge 0): that
+    # is the approach, not lost contact.
     @property
     def force_band_n(self) -> tuple[float, float]:
         a = self.box_angle()
-        return (5.0, 16.5) if a < np.deg2rad(40.0) else ((2.0, 12.0) if a < np.deg2rad(60.0) else (0.0, 12.0))
+        if a < np.deg2rad(20.0) and not self._finger_before_face():
+            return (0.0, 16.5)
+        lo = 5.0 if a < np.deg2rad(40.0) else (2.0 if a < np.deg2rad(60.0) else 0.0)
+        return lo, (16.5 if a < np.deg2rad(52.0) else 12.0)
+
+    def _finger_before_face(self) -> bool:
+        """Privileged: the finger is in front of the end face (not behind its plane by more than
+        its radius, and below the box's top face), where a push on it is possible."""
+        R = self.box_rotation()
+        rel = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M]) - self.data.xpos[self._box_body]
+        return bool(rel @ R[:, 0] > BOX_HALF[0] - FINGER_RADIUS_M and rel @ R[:, 2] < BOX_HALF[2])
 
     @property
     def nominal_force_n(self) -> float:
         a = self.box_angle()
-        return 14.0 if a < np.deg2rad(40.0) else (6.0 if a < np.deg2rad(60.0) else 0.0)
+        return 14.0 if a < np.deg2rad(48.0) else (6.0 if a < np.deg2rad(60.0) else 0.0)
 
     def contact_gap(self) -> tuple[float, np.ndarray]:
         """Privileged: (distance of the finger from the box's pushed end face along its outward
@@ -264,12 +284,12 @@ class PivotBoxEnv(ContactTaskEnv):
     def contact_place_error(self) -> tuple[float, np.ndarray]:
         """Privileged: (how far the finger sits above the planned push height on the end face, m;
         the face's upward direction, world). Pushing 4.5 mm too high slides over the top corner,
-        7.5 mm too low jams; once the box turns (past 20 degrees) the finger rolls along the face
-        by itself and the place no longer matters (0)."""
+        7.5 mm too low jams; once the box turns (past 5 degrees) the finger rolls along the face
+        by itself and the place no longer matters (0), nor does it before the finger is at the face."""
         R = self.box_rotation()
         finger = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
-        if self.box_angle() >= np.deg2rad(20.0):
-            return 0.0, R[:, 2].copy()
+        if self.box_angle() >= PLACE_UNTIL_RAD or not self._finger_before_face():
+            return 0.0, R[:, 2].copy()      # turned, or not at the face yet (over the box: the touch)
         h = (finger - self.data.xpos[self._box_body]) @ R[:, 2]
         return float(h - (PivotBoxExpert.contact_height_m - BOX_HALF[2])), R[:, 2].copy()
 
