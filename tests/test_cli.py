@@ -56,15 +56,19 @@ def test_collect_takes_a_repeated_task_and_out_as_root(monkeypatch):
 
 def test_collect_interventions_reads_the_registry_for_episodes_and_seeds(monkeypatch):
     from fawam.collect import interventions
-    from fawam.presets import INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED
+    from fawam.presets import INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED, INTERVENTION_PERTURBED_EPISODES
     from fawam.suite import TASK_NAMES
 
     calls = _record_calls(monkeypatch, interventions, "collect_interventions")
     assert main(["collect", "--interventions", "--preset", "tiny", "--no-progress", "--repair"]) == 0
     assert [c["task"] for c in calls] == list(TASK_NAMES)
-    assert {(c["episodes"], c["first_seed"], c["root"], c["policy"], c["images"], c["repair"], c["progress"])
-            for c in calls} == {(INTERVENTION_EPISODES["tiny"], INTERVENTION_FIRST_SEED, "data/interventions",
-                                 "scripted:noisy", None, True, False)}
+    assert {(c["episodes"], c["perturbed_episodes"], c["first_seed"], c["root"], c["policy"], c["images"],
+             c["repair"], c["progress"]) for c in calls} == {
+        (INTERVENTION_EPISODES["tiny"], INTERVENTION_PERTURBED_EPISODES["tiny"], INTERVENTION_FIRST_SEED,
+         "data/interventions", "scripted:noisy", None, True, False)}
+    calls.clear()
+    assert main(["collect", "--interventions", "--task", "wipe_vase", "--episodes", "3", "--no-progress"]) == 0
+    assert [(c["episodes"], c["perturbed_episodes"]) for c in calls] == [(3, 0)]    # no preset: none perturbed
 
 
 def test_collect_without_preset_or_episodes_is_a_usage_error(capsys):

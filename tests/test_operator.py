@@ -193,6 +193,20 @@ def test_intervention_collection_records_the_streams_and_resumes(tmp_path):
         collect_interventions("peel_cucumber", 2, tmp_path, policy="scripted:privileged", progress=False)
 
 
+def test_perturbed_intervention_episodes_follow_the_nominal_ones(tmp_path):
+    s = collect_interventions("peel_cucumber", 1, tmp_path, policy="scripted:noisy", progress=False,
+                              perturbed_episodes=1)
+    assert s["complete"] == 2 and not s["errors"]
+    eps = list(EpisodeStore(tmp_path).iter_episodes(images=False))
+    assert [(e.meta["seed"], e.meta["sim_config"]["perturbation"]) for e in eps] == [(500000, False), (500001, True)]
+    assert eps[1].meta["perturbation"]["t_s"] > 0           # the perturbation it ran under is recorded
+    with pytest.raises(ValueError, match="collected with"):  # the same store asked for all-nominal episodes
+        collect_interventions("peel_cucumber", 2, tmp_path, policy="scripted:noisy", progress=False)
+    with pytest.raises(ValueError, match=">= 0"):
+        collect_interventions("peel_cucumber", 1, tmp_path, policy="scripted:noisy", progress=False,
+                              perturbed_episodes=-1)
+
+
 def _workspace(task):
     env = make_env(task, render=False)
     return env.workspace_lo, env.workspace_hi

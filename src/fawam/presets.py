@@ -66,6 +66,11 @@ INTERVENTION_FIRST_SEED = 500_000
 EVAL_FIRST_SEED = 1_000_000
 
 INTERVENTION_EPISODES = {"tiny": 2, "small": 20, "paper": 20}   # per task (paper: 20)
+# ... and, after them, this many per task under the task's mid-episode perturbation (seeds
+# continuing from the nominal ones). The paper names richer perturbations in the correction data
+# as its remedy for the corrector's limited recovery (Sec. 5); on a base that succeeds nominally
+# 90% of the time the nominal episodes hold few corrections to learn from (2-6% of frames).
+INTERVENTION_PERTURBED_EPISODES = {"tiny": 1, "small": 20, "paper": 20}
 
 
 # ---- training windows (chunk length, memory/future strides) -------------------------------------

@@ -23,7 +23,8 @@ from pathlib import Path
 from fawam.collect import demos, interventions
 from fawam.collect.demos import DEFAULT_ROOT as DEMOS_ROOT      # by name: the field `interventions` hides the module
 from fawam.collect.interventions import DEFAULT_ROOT as INTERVENTIONS_ROOT
-from fawam.presets import COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED, get_preset
+from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED,
+                           INTERVENTION_PERTURBED_EPISODES, get_preset)
 from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import TASK_NAMES
 
@@ -38,7 +39,8 @@ class CollectCommand:
 
     preset: str | None = field(default=None, metadata=_help(
         "episodes per task and image size from presets.COLLECT_PRESETS (with --interventions: "
-        "INTERVENTION_EPISODES), for every task unless --task", choices=tuple(COLLECT_PRESETS)))
+        "INTERVENTION_EPISODES nominal + INTERVENTION_PERTURBED_EPISODES perturbed), for every task unless --task",
+        choices=tuple(COLLECT_PRESETS)))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
         "task name (repeatable; default with --preset: all)", flag="task", action="append", choices=TASK_NAMES))
     episodes: int | None = field(default=None, metadata=_help("episodes per task (with --task)"))
@@ -71,6 +73,9 @@ class InterventionOptions:
         "episode store of intervention episodes (never the demonstrations')"))
     images: bool | None = field(default=None, metadata=_help(
         "render and store camera images (default: what the policy needs; a checkpoint reads them)"))
+    perturbed_episodes: int | None = field(default=None, metadata=_help(
+        "episodes per task under the task's perturbation after the nominal ones (default: the preset's "
+        "INTERVENTION_PERTURBED_EPISODES with --preset, else 0)"))
 
 
 def run(cmd: CollectCommand, iv: InterventionOptions) -> int:
@@ -105,11 +110,14 @@ def _demos(cmd: CollectCommand) -> dict[str, dict]:
 
 def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, dict]:
     episodes = get_preset(INTERVENTION_EPISODES, cmd.preset) if cmd.preset else cmd.episodes
+    perturbed = iv.perturbed_episodes
+    if perturbed is None:
+        perturbed = get_preset(INTERVENTION_PERTURBED_EPISODES, cmd.preset) if cmd.preset else 0
     first_seed = INTERVENTION_FIRST_SEED if cmd.first_seed is None else cmd.first_seed
     return _each_task(cmd.tasks or TASK_NAMES, lambda task: interventions.collect_interventions(
         task, episodes, iv.intervention_root, policy=iv.policy, workers=cmd.workers, first_seed=first_seed,
         perturbation=cmd.perturbation, images=iv.images, image_width=cmd.image_width,
-        image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair))
+        image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair, perturbed_episodes=perturbed))
 
 
 def _report(summaries: dict, cmd: CollectCommand, fmt) -> int:

@@ -134,30 +134,50 @@ def run_intervention_episode(env, policy, seed: int, operator=None, corrector=No
 
 # ---- one episode into the store -------------------------------------------------------------------
 
+class _Envs:
+    """A worker's environments, nominal and perturbed, each made on first use."""
+
+    def __init__(self, job: InterventionJob):
+        self.job, self.envs = job, {}
+
+    def __call__(self, perturbed: bool):
+        from fawam.sim import make_env
+
+        if perturbed not in self.envs:
+            j = self.job
+            self.envs[perturbed] = make_env(j.task, render=j.images, image_width=j.image_width,
+                                            image_height=j.image_height, perturbation=perturbed)
+        return self.envs[perturbed]
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
 @dataclass(frozen=True)
 class InterventionJob:
     task: str
     root: str
     policy: str                # "scripted:<mode>" or a checkpoint directory
     first_seed: int
-    perturbation: bool
+    perturbed_from: int | None  # episodes from this index on run under the task's perturbation (None: none)
     images: bool
     image_width: int
     image_height: int
     provenance: dict
 
+    def perturbed(self, index: int) -> bool:
+        return self.perturbed_from is not None and index >= self.perturbed_from
+
     def make_env(self):
-        from fawam.sim import make_env
+        return _Envs(self)
 
-        return make_env(self.task, render=self.images, image_width=self.image_width,
-                        image_height=self.image_height, perturbation=self.perturbation)
-
-    def run_episode(self, env, index: int) -> dict:
-        return collect_intervention_episode(env, self, index)
+    def run_episode(self, envs, index: int) -> dict:
+        return collect_intervention_episode(envs(self.perturbed(index)), self, index)
 
     def expected_meta(self, index: int) -> dict:
         return {"kind": "intervention", "seed": self.first_seed + index, "policy": self.policy,
-                "perturbation": self.perturbation}
+                "perturbation": self.perturbed(index)}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {"policy": self.policy,
@@ -199,10 +219,13 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
 def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DEFAULT_ROOT,
                           policy: str = "scripted:noisy", workers: int = 1, first_seed: int = INTERVENTION_FIRST_SEED,
                           perturbation: bool = False, images: bool | None = None, image_width: int = 128,
-                          image_height: int = 96, progress: bool = True, repair: bool = False) -> dict:
-    """Collect intervention episodes 0..episodes-1 of `task` under `root`, skipping complete ones
-    (`repair`: damaged ones are removed and collected again). `images` defaults to what the
-    policy needs (a checkpoint reads them, a scripted policy not)."""
+                          image_height: int = 96, progress: bool = True, repair: bool = False,
+                          perturbed_episodes: int = 0) -> dict:
+    """Collect intervention episodes 0..episodes + perturbed_episodes - 1 of `task` under `root`,
+    skipping complete ones (`repair`: damaged ones are removed and collected again): the first
+    `episodes` under nominal conditions (all perturbed with `perturbation`), the
+    `perturbed_episodes` after them under the task's mid-episode perturbation. `images` defaults
+    to what the policy needs (a checkpoint reads them, a scripted policy not)."""
     from pathlib import Path
 
     from fawam.data.store import provenance
@@ -219,10 +242,13 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
         if images is False:
             raise ValueError("a checkpoint policy reads images: collection with it renders them")
         images = True
-    job = InterventionJob(task, str(root), policy, first_seed, perturbation, bool(images), image_width, image_height,
-                          provenance())
-    return collect_episodes(job, episodes, workers, progress=progress, desc=f"{task} interventions",
-                            fmt=format_summary, repair=repair)
+    if episodes < 0 or perturbed_episodes < 0:
+        raise ValueError(f"episodes ({episodes}) and perturbed_episodes ({perturbed_episodes}) must be >= 0")
+    perturbed_from = 0 if perturbation else (episodes if perturbed_episodes else None)
+    job = InterventionJob(task, str(root), policy, first_seed, perturbed_from, bool(images), image_width,
+                          image_height, provenance())
+    return collect_episodes(job, episodes + perturbed_episodes, workers, progress=progress,
+                            desc=f"{task} interventions", fmt=format_summary, repair=repair)
 
 
 def format_summary(s: dict) -> str:
