@@ -6,6 +6,7 @@ its reaction delays. Both run through the runtime loop, as intervention collecti
 
     python benchmarks/bench_operator.py --episodes 10                       # seeds 500000..500009
     python benchmarks/bench_operator.py --episodes 10 --first-seed 600000 --perturbation
+    python benchmarks/bench_operator.py --policy runs/small/action/final --tasks pivot_box --episodes 20
 """
 
 from __future__ import annotations
@@ -18,15 +19,15 @@ import time
 import numpy as np
 
 from fawam.presets import INTERVENTION_FIRST_SEED
-from fawam.policies.load import load_policy
+from fawam.policies.load import load_policy, policy_image_size
 from fawam.runtime import ControlLoop
 from fawam.sim import TASK_NAMES, make_env
 from fawam.sim.operator import InterventionOperator, operator_seed
 from fawam.sim.robot_io import SimRobot
 
 
-def rollout(env, policy: str, seed: int, operator=None) -> dict:
-    with ControlLoop(SimRobot(env), load_policy(policy, env), hook=operator) as loop:
+def rollout(env, policy, seed: int, operator=None) -> dict:
+    with ControlLoop(SimRobot(env), policy, hook=operator) as loop:
         return loop.run(seed=seed).summary
 
 
@@ -43,13 +44,16 @@ def main() -> None:
     out = {"args": vars(args), "seeds": seeds, "results": {}}
     total = collections.Counter()
     for task in args.tasks:
-        env = make_env(task, render=False, perturbation=args.perturbation)
+        size = policy_image_size(args.policy)      # a checkpoint reads images at its own size
+        kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
+        env = make_env(task, render=size is not None, perturbation=args.perturbation, **kw)
+        policy = load_policy(args.policy, env)
         t0 = time.perf_counter()
         recs = []
         for seed in seeds:
-            base = rollout(env, args.policy, seed)["status"]
+            base = rollout(env, policy, seed)["status"]
             op = InterventionOperator(env, seed=operator_seed(seed))
-            s = rollout(env, args.policy, seed, op)
+            s = rollout(env, policy, seed, op)
             w = s["status"]
             recs.append({"seed": seed, "base": base["success"], "base_failure": base["failure_reason"],
                          "operator": w["success"], "operator_failure": w["failure_reason"],
