@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fawam.suite import TASK_NAMES
+from fawam.suite import TASK_NAMES, WRENCH_HZ
 
 # Fields that change which episodes run or how, never what one episode computes.
 RESUMABLE_FIELDS = ("tasks", "trials", "workers", "videos", "out", "progress")
@@ -27,7 +27,10 @@ class EvalCommand:
         "ws://host:port of a policy server (fawam serve) to ask for the chunks instead of --policy; the "
         "corrector and the safety layer still run here"))
     corrector: str | None = field(default=None, metadata=_help(
-        "a residual corrector checkpoint (stage 3) in the loop at 10 Hz (default: none)"))
+        "a residual corrector checkpoint (stage 3) in the loop at --corrector-hz (default: none)"))
+    corrector_hz: float = field(default=10.0, metadata=_help(
+        "corrector rate: the paper's 10 Hz, or any whole divisor of the 120 Hz wrench rate up to 120 "
+        "(a reported variant)"))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
         "evaluate these tasks only (default: all four)", choices=TASK_NAMES))
     trials: int = field(default=20, metadata=_help("episodes per task, on seeds EVAL_FIRST_SEED + 0 .. trials - 1"))
@@ -66,6 +69,9 @@ class EvalCommand:
         unknown = [t for t in self.task_list if t not in TASK_NAMES]
         if unknown:
             raise ValueError(f"unknown tasks {unknown}; valid: {list(TASK_NAMES)}")
+        # The runtime decides which rates fit its 120 Hz wrench ticks; asked here, a bad
+        # --corrector-hz is one usage error before any episode instead of an error in every one.
+        runtime_config(self, video=False).ticks(WRENCH_HZ)
 
 
 def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
@@ -88,9 +94,10 @@ def config_id(config: dict) -> str:
 
 
 def runtime_config(cmd: EvalCommand, video: bool):
-    """The loop's config: the paper's rates (RuntimeConfig's defaults), this run's gate threshold
-    and latency mode, and the per-tick trace where a video is drawn from it."""
+    """The loop's config: the paper's rates (RuntimeConfig's defaults) but this run's corrector
+    rate, its gate threshold and latency mode, and the per-tick trace where a video is drawn from it."""
     from fawam.runtime import RuntimeConfig
 
-    return RuntimeConfig(tau=float(cmd.tau), latency_aware=bool(cmd.latency_aware), record_trace=video,
+    return RuntimeConfig(corrector_hz=float(cmd.corrector_hz), tau=float(cmd.tau),
+                         latency_aware=bool(cmd.latency_aware), record_trace=video,
                          chunk_period_s=cmd.chunk_period_s, splice_blend_steps=int(cmd.splice_blend_steps))
