@@ -1,4 +1,5 @@
-"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, serve, viz.
+"""The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, reproduce,
+serve, viz.
 
 Each subcommand's options are the fields of its config dataclass (`add_options`): a field
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
@@ -142,6 +143,12 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from fawam.reproduce.command import ReproduceCommand, run
+
+    return run(options(ReproduceCommand, args))
+
+
 def _cmd_serve(args) -> int:
     from fawam.serving.command import ServeCommand, run
 
@@ -219,6 +226,14 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_options(s, EvalCommand, set())
     s.set_defaults(func=_cmd_eval)
+
+    from fawam.reproduce import command as reproduce_command
+
+    s = sub.add_parser("reproduce", help="the paper's experiments in simulation, step by step and resumable "
+                                         "(collect, train every variant, correctors, evaluations), then report.md",
+                       description=reproduce_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, reproduce_command.ReproduceCommand, set())
+    s.set_defaults(func=_cmd_reproduce)
 
     from fawam.serving import command as serve_command
 

@@ -1,0 +1,166 @@
+"""`fawam reproduce`: the paper's experiments in simulation, step by step, then report.md.
+
+    fawam reproduce --preset small                            # everything, into runs/reproduce_small
+    fawam reproduce --preset tiny --tasks wipe_vase --trials 1 --perturb-trials 1 --out /tmp/r
+    fawam reproduce --preset small --only eval                # the evaluations only (checkpoints exist)
+    fawam reproduce --preset small --only main tau --trials 10
+    fawam reproduce --preset small --report-only              # report.md from what has finished
+
+Steps (fawam.reproduce.plan), each the existing command on its artifact: demonstrations (`fawam
+collect`), stages 0-2 and every variant (`fawam train`: action = FAWAM "Obs+Pre", obs_only, ge_act,
+vla_none / vla_forcevla / vla_tavla), interventions on the trained FAWAM and GE-Act bases (`fawam
+collect --interventions`), the FAWAM corrector and the Res-only one (`fawam train --stage
+residual`), then every evaluation (`fawam eval`): Table 1's rows, the scripted reference rows,
+Table 2's ablations, Table 3's perturbations, the tau sweep, the corrector at 120 Hz against
+10 Hz, and latency-aware against ideal; and one drawn rollout for the wrench figure. A rerun
+skips every step whose artifact is complete and valid (fawam.reproduce.steps) and resumes the
+others; stages.json records each step's outcome and wall time, and report.md is written after
+every run, also when it stops early. `--only` takes step names (collect, ae, ..., eval_fawam,
+trace) or group names (train, baselines, interventions, residual, eval, main, reference,
+ablation, perturbation, tau, corrector_hz, latency); a step whose inputs are missing is
+reported as blocked, not run with something else. Exit status 0 when every selected step is
+complete, 1 when one failed or was blocked, 2 for bad options.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from fawam.sim.experts import EXPERT_MODES
+from fawam.suite import TASK_NAMES
+
+
+def _help(text: str, **more) -> dict:
+    return {"help": text, **more}
+
+
+@dataclass
+class ReproduceCommand:
+    preset: Literal["tiny", "small", "paper"] = field(default="small", metadata=_help(
+        "sizes and budgets (fawam.presets): tiny for tests, small the CPU reproduction, paper GPU scale"))
+    out: str | None = field(default=None, metadata=_help("output directory (default runs/reproduce_<preset>)"))
+    mode: str = field(default="noisy_force", metadata=_help(
+        "the demonstrating scripted expert (fawam collect --mode)", choices=EXPERT_MODES))
+    tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
+        "these tasks only, for every step (default: all four)", choices=TASK_NAMES))
+    trials: int = field(default=20, metadata=_help("evaluation episodes per task and row (the paper: 20)"))
+    perturb_trials: int = field(default=5, metadata=_help("perturbed episodes per task and row (the paper: 5)"))
+    workers: int = field(default=2, metadata=_help("worker processes for collection and evaluation"))
+    train_processes: int = field(default=1, metadata=_help(
+        "training processes: 1 trains in this process; N > 1 runs stages 0-2 and the VLAs under "
+        "`accelerate launch --num_processes N` (gloo on CPUs)"))
+    threads: int | None = field(default=None, metadata=_help(
+        "torch threads per training process (default: cores / processes; 1 where other jobs share the cores)"))
+    only: tuple[str, ...] | None = field(default=None, metadata=_help(
+        "run only these steps or groups (see above; default: every step)"))
+    report_only: bool = field(default=False, metadata=_help("run nothing: write report.md from what has finished"))
+    progress: bool = field(default=True, metadata=_help("progress bars (--no-progress: one log line per step)"))
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out or f"runs/reproduce_{self.preset}")
+
+    def validate(self) -> None:
+        from fawam.reproduce.plan import all_names
+
+        for name in ("trials", "perturb_trials", "workers", "train_processes", "threads"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        unknown = [t for t in (self.tasks or ()) if t not in TASK_NAMES]
+        if unknown:
+            raise ValueError(f"unknown tasks {unknown}; valid: {list(TASK_NAMES)}")
+        if self.mode not in EXPERT_MODES:
+            raise ValueError(f"unknown expert mode {self.mode!r}; valid: {list(EXPERT_MODES)}")
+        valid = all_names()
+        bad = [n for n in (self.only or ()) if n not in valid]
+        if bad:
+            raise ValueError(f"unknown step or group {bad} in --only; valid: {', '.join(sorted(valid))}")
+
+
+def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
+    """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
+    from fawam.reproduce.ledger import StageProgress, eta
+    from fawam.reproduce.steps import done, execute
+
+    by_name = {s.name: s for s in plan}
+    finished: dict[str, bool] = {}
+
+    def complete(step) -> bool:
+        if step.name not in finished:
+            finished[step.name] = done(step, ctx)
+        return finished[step.name]
+
+    progress = StageProgress(len(selected), ctx.cmd.progress)
+    outcomes = {}
+    try:
+        for i, step in enumerate(selected):
+            progress.start(step, eta([s for s in selected[i:] if not finished.get(s.name)], ledger.rates_s()))
+            if complete(step):
+                ledger.checked(step.name, step)
+                outcomes[step.name] = "skipped"
+                progress.end(step, "complete, skipped", None)
+                continue
+            missing = [n for n in step.needs if not complete(by_name[n])]
+            if missing:
+                ledger.record(step.name, status="blocked", needs=missing, wall_s=None, units=step.units,
+                              rate_key=step.rate_key)
+                outcomes[step.name] = "blocked"
+                progress.end(step, "blocked", None, f"needs {', '.join(missing)} (not complete)")
+                continue
+            t0 = time.perf_counter()
+            try:
+                detail = execute(step, ctx)
+                finished.pop(step.name, None)
+                if not complete(step):
+                    raise RuntimeError("the step ran but its artifact is not complete")
+            except KeyboardInterrupt:
+                raise
+            except Exception as e:  # noqa: BLE001 - one failed step must not stop the independent ones
+                wall = time.perf_counter() - t0
+                traceback.print_exc(file=sys.stderr)
+                error = f"{type(e).__name__}: {e}".strip().splitlines()[-1][:400]
+                ledger.record(step.name, status="failed", error=error, wall_s=round(wall, 2), units=step.units,
+                              rate_key=step.rate_key)
+                outcomes[step.name] = "failed"
+                finished[step.name] = False
+                progress.end(step, "FAILED", wall, error)
+                continue
+            wall = time.perf_counter() - t0
+            ledger.record(step.name, status="done", wall_s=round(wall, 2), units=step.units, rate_key=step.rate_key,
+                          detail=detail)
+            outcomes[step.name] = "done"
+            progress.end(step, "done", wall)
+    finally:
+        progress.close()
+    return outcomes
+
+
+def run(cmd: ReproduceCommand) -> int:
+    """Run (or, with report_only, only report) the reproduction; returns the exit status."""
+    from fawam.reproduce.ledger import Ledger, now_iso
+    from fawam.reproduce.plan import build_plan, select
+    from fawam.reproduce.report import write_report
+    from fawam.reproduce.steps import Context
+
+    cmd.validate()
+    plan = build_plan(cmd)
+    ctx = Context(cmd, tuple(cmd.tasks) if cmd.tasks else TASK_NAMES)
+    ledger = Ledger(ctx.paths["ledger"])
+    outcomes: dict[str, str] = {}
+    try:
+        if not cmd.report_only:
+            ledger.data.update(preset=cmd.preset, mode=cmd.mode, tasks=list(ctx.tasks), started_at=now_iso())
+            outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger)
+    finally:
+        path = write_report(cmd, plan, ctx, ledger)
+        print(f"{path}", flush=True)
+    bad = {n: o for n, o in outcomes.items() if o in ("failed", "blocked")}
+    if bad:
+        print(f"fawam reproduce: {len(bad)} step(s) not complete: "
+              + ", ".join(f"{n} ({o})" for n, o in bad.items()), file=sys.stderr)
+    return 1 if bad else 0

@@ -1,0 +1,113 @@
+"""What the report reads: each evaluation row's eval_info.json, cut to the tasks x trials this
+reproduction asks for (a directory may hold more trials from another run), as success rates with
+their Wilson intervals, times to success, failure reasons and provenance.
+
+    row = row_result("fawam", "FAWAM", info, tasks, trials)      # from an eval_info.json dict
+    rows = load_rows(plan, ctx, ledger)                           # every eval step: a row or "not run"
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+from fawam.eval.stats import success_stats
+
+
+@dataclass
+class Row:
+    name: str
+    label: str
+    tasks: tuple = ()
+    trials: int = 0
+    note: str = ""                      # why it is not run, or what is partial / stale about it
+    per_task: dict = field(default_factory=dict)    # task -> success_stats (tasks with records only)
+    overall: dict | None = None
+    times_s: dict = field(default_factory=dict)     # task -> [time to success of each success]
+    failures: Counter = field(default_factory=Counter)
+    latency_median_s: float | None = None
+    config_id: str | None = None
+    checkpoint_ids: dict | None = None
+    git_commits: tuple = ()
+    seeds: dict | None = None
+
+    @property
+    def ran(self) -> bool:
+        return self.overall is not None
+
+    @property
+    def complete(self) -> bool:
+        return self.ran and self.overall["episodes"] == len(self.tasks) * self.trials
+
+
+def row_result(name: str, label: str, info: dict, tasks, trials: int) -> Row:
+    """The row of an eval_info.json dict over tasks x trials 0..trials-1 (what of them it holds)."""
+    tasks = tuple(tasks)
+    eps = [e for e in info.get("episodes", []) if e["task"] in tasks and e["trial"] < trials]
+    row = Row(name, label, tasks, trials, config_id=info.get("config_id"), checkpoint_ids=info.get("checkpoint_ids"),
+              seeds=info.get("seeds"))
+    if not eps:
+        row.note = "not run (no episodes of these tasks and trials)"
+        return row
+    row.per_task = {t: success_stats(te) for t in tasks if (te := [e for e in eps if e["task"] == t])}
+    row.overall = success_stats(eps)
+    row.times_s = {t: [e["time_to_success_s"] for e in eps if e["task"] == t and e["success"]] for t in tasks}
+    row.failures = Counter(e["failure_reason"] or "unknown" for e in eps if not e["success"])
+    lat = sorted(e["chunk_latency_s"]["median"] for e in eps if (e.get("chunk_latency_s") or {}).get("median")
+                 is not None)
+    row.latency_median_s = lat[len(lat) // 2] if lat else None
+    row.git_commits = tuple(sorted({str(e.get("git_commit")) for e in eps}))
+    if not row.complete:
+        row.note = f"partial: {len(eps)} of {len(tasks) * trials} episodes"
+    return row
+
+
+def load_rows(plan, ctx, ledger) -> dict[str, Row]:
+    """Every eval step of the plan as a row; rows without an eval_info.json say why not."""
+    from fawam.eval.run import INFO_FILE
+    from fawam.reproduce.steps import eval_dir
+
+    rows = {}
+    for step in (s for s in plan if s.kind == "eval"):
+        name = step.name.removeprefix("eval_")
+        entry = ledger.stages.get(step.name, {})
+        why = {"failed": f"failed: {entry.get('error', '')}", "blocked": f"blocked: needs {', '.join(entry.get('needs', []))}"}
+        path = eval_dir(step, ctx) / INFO_FILE
+        try:
+            info = json.loads(path.read_text())
+        except (OSError, ValueError):
+            rows[name] = Row(name, step.label, step.spec.tasks, step.spec.trials,
+                             note="not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
+            continue
+        row = row_result(name, step.label, info, step.spec.tasks, step.spec.trials)
+        if entry.get("status") in why:          # the numbers on disk predate a failed rerun
+            row.note = "; ".join(filter(None, [row.note, f"last attempt {why[entry['status']]}"]))
+        rows[name] = row
+    return rows
+
+
+# ---- formatting ----------------------------------------------------------------------------------
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def cell(s: dict | None) -> str:
+    """'k/n' of a success_stats dict."""
+    return "-" if s is None else f"{s['successes']}/{s['episodes']}"
+
+
+def rate_ci(s: dict | None) -> str:
+    """'k/n = r% [lo, hi]' with the 95% Wilson interval in percent."""
+    if s is None:
+        return "not run"
+    lo, hi = s["wilson_95"]
+    return f"{cell(s)} = {pct(s['success_rate'])} [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def mean_sd(values: list[float]) -> tuple[float, float | None]:
+    m = sum(values) / len(values)
+    sd = math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 else None
+    return m, sd

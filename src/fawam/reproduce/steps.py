@@ -1,0 +1,287 @@
+"""Running one step of the plan with the command that owns it, and telling whether it is finished.
+
+    done(step, ctx)        its artifact is complete and is the one this run asks for
+    execute(step, ctx)     run it (each underlying command resumes what a killed run left)
+
+A step is finished when its artifact is, never because a ledger says so: the demonstrations and
+interventions when every requested episode is complete in the store with this run's expert mode
+or policy; a training run when runs/<name>/final holds the preset's steps x batch (stage 3: its
+epochs) on this run's data and tasks; an evaluation when its eval_info.json has this run's
+episode config id (policy and corrector module ids, conditions, runtime) and covers the
+requested tasks x trials. Stages 0-2 and the VLAs train in this process, or with
+`train_processes` > 1 under `accelerate launch` (gloo DDP on CPUs, as benchmarks/train_small.sh).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from fawam.presets import COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, get_preset
+from fawam.reproduce.plan import Step, budget, interventions_root, paths
+
+TRACE_FILE = "trace.json"
+TRACE_ARRAYS = "trace.npz"
+
+
+@dataclass
+class Context:
+    cmd: object                        # the ReproduceCommand
+    tasks: tuple
+
+    @property
+    def paths(self) -> dict[str, Path]:
+        return paths(self.cmd.out_dir, self.cmd.mode)
+
+    def final(self, run: str) -> Path:
+        return self.paths["runs"] / run / "final"
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+# ---- episode stores --------------------------------------------------------------------------------
+
+def _store_complete(root: Path, tasks, episodes: int, key: str, value) -> bool:
+    """Every task holds episodes 0..episodes-1, complete, each with meta[key] == value."""
+    from fawam.data.store import EpisodeCorruptError, EpisodeStore, read_meta
+
+    store = EpisodeStore(root)
+    for task in tasks:
+        if not set(range(episodes)) <= store.completed_indices(task):
+            return False
+        for i in range(episodes):
+            try:
+                if read_meta(store.path(task, i)).get(key) != value:
+                    return False
+            except EpisodeCorruptError:
+                return False
+    return True
+
+
+def _check_collected(summaries: dict) -> dict:
+    if any(s["interrupted"] for s in summaries.values()):
+        raise KeyboardInterrupt
+    bad = {t: s for t, s in summaries.items() if s["missing"] or s["errors"] or s["damaged"]}
+    if bad:
+        raise RuntimeError("; ".join(f"{t}: {s['missing']} missing, {len(s['errors'])} errors, "
+                                     f"{len(s['damaged'])} damaged" for t, s in bad.items()))
+    return {"episodes": sum(s["complete"] for s in summaries.values()),
+            "successes": sum(s["successes"] for s in summaries.values()),
+            "wall_s_inner": round(sum(s["wall_s"] for s in summaries.values()), 1)}
+
+
+def _collect_done(step: Step, ctx: Context) -> bool:
+    n = get_preset(COLLECT_PRESETS, ctx.cmd.preset).demos_per_task
+    return _store_complete(ctx.paths["demos"], ctx.tasks, n, "expert_mode", ctx.cmd.mode)
+
+
+def _collect(step: Step, ctx: Context) -> dict:
+    from fawam.collect.demos import collect_preset
+
+    c = ctx.cmd
+    return _check_collected(collect_preset(c.preset, ctx.tasks, ctx.paths["demos"], workers=c.workers,
+                                           progress=c.progress, mode=c.mode))
+
+
+def _interventions_policy(step: Step, ctx: Context) -> str:
+    return str(ctx.final(step.spec))
+
+
+def _interventions_done(step: Step, ctx: Context) -> bool:
+    n = get_preset(INTERVENTION_EPISODES, ctx.cmd.preset)
+    return _store_complete(interventions_root(ctx.cmd.out_dir, step.spec), ctx.tasks, n, "policy",
+                           _interventions_policy(step, ctx))
+
+
+def _interventions(step: Step, ctx: Context) -> dict:
+    from fawam.collect.interventions import collect_interventions
+    from fawam.presets import INTERVENTION_FIRST_SEED
+
+    c = ctx.cmd
+    n = get_preset(INTERVENTION_EPISODES, c.preset)
+    root, policy = interventions_root(c.out_dir, step.spec), _interventions_policy(step, ctx)
+    out = {t: collect_interventions(t, n, root, policy=policy, workers=c.workers, first_seed=INTERVENTION_FIRST_SEED,
+                                    progress=c.progress) for t in ctx.tasks}
+    result = _check_collected(out)
+    result["with_interventions"] = sum(s["with_interventions"] for s in out.values())
+    return result
+
+
+# ---- training ------------------------------------------------------------------------------------
+
+def train_command(step: Step, ctx: Context):
+    from fawam.train.command import TrainCommand
+
+    spec, c = step.spec, ctx.cmd
+    kw = {"stage": spec.stage, "preset": c.preset, "data": str(ctx.paths["demos"]), "out": str(ctx.paths["runs"]),
+          "tasks": tuple(c.tasks) if c.tasks else None, "progress": c.progress, "threads": c.threads,
+          **spec.fields}
+    if spec.stage == "residual":
+        kw["intervention_data"] = (str(interventions_root(c.out_dir, spec.intervention_base)),)
+        kw["force_encoder"] = "fresh" if spec.force_encoder == "fresh" else str(ctx.final(spec.force_encoder))
+    return TrainCommand(**kw)
+
+
+def train_argv(cmd) -> list[str]:
+    """`fawam train` options that parse back to `cmd` (cli.add_options' flag forms)."""
+    argv = []
+    for f in dataclasses.fields(cmd):
+        v = getattr(cmd, f.name)
+        if v is None or v == f.default:
+            continue
+        flag = "--" + f.metadata.get("flag", f.name.replace("_", "-"))
+        if isinstance(v, bool):
+            argv.append(flag if v else flag.replace("--", "--no-", 1))
+        elif isinstance(v, (tuple, list)):
+            argv += [flag, *map(str, v)]
+        else:
+            argv += [flag, str(v)]
+    return argv
+
+
+def _same_path(a, b) -> bool:
+    return os.path.abspath(str(a)) == os.path.abspath(str(b))
+
+
+def _train_done(step: Step, ctx: Context) -> bool:
+    cmd = train_command(step, ctx)
+    run = ctx.paths["runs"] / (cmd.run_name or step.name)
+    cfg = _read_json(run / "final" / "config.json")
+    if not cfg or cfg.get("stage") != cmd.stage or sorted(cfg.get("data", {}).get("tasks", ())) != sorted(ctx.tasks):
+        return False
+    b, train = budget(ctx.cmd.preset, cmd.stage), cfg.get("train", {})
+    if cmd.stage == "residual":
+        roots = cfg["data"].get("root", [])
+        return (train.get("epochs") == b["epochs"] and cfg.get("model", {}).get("variant") == cmd.variant
+                and len(roots) == 1 and _same_path(roots[0], cmd.intervention_data[0]))
+    return (cfg.get("step") == train.get("steps") == b["steps"] and train.get("batch_size") == b["batch_size"]
+            and _same_path(cfg["data"].get("root"), cmd.data))
+
+
+def _train(step: Step, ctx: Context) -> dict:
+    cmd = train_command(step, ctx)
+    n = ctx.cmd.train_processes
+    if n > 1 and cmd.stage != "residual":    # stage 3 runs one thread (fawam.train.command), no DDP
+        launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(n),
+                  "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
+                  "--main_process_port", str(29650 + os.getpid() % 1000), "-m", "fawam", "train"]
+        subprocess.run([*launch, *train_argv(dataclasses.replace(cmd, threads=cmd.threads or 1))], check=True)
+        return {"processes": n}
+    from fawam.train.command import run
+
+    result = run(cmd, {})
+    return {k: result.get(k) for k in ("step", "train_seconds", "val_loss", "epochs") if k in result}
+
+
+# ---- evaluation ----------------------------------------------------------------------------------
+
+def eval_command(step: Step, ctx: Context, out: Path | None = None):
+    from fawam.eval.config import EvalCommand
+
+    s, c = step.spec, ctx.cmd
+    policy = s.policy if s.policy.startswith("scripted:") else str(ctx.final(s.policy))
+    return EvalCommand(policy=policy, corrector=str(ctx.final(s.corrector)) if s.corrector else None,
+                       corrector_hz=s.corrector_hz, tasks=tuple(s.tasks), trials=s.trials,
+                       perturbation=s.perturbation, tau=s.tau, latency_aware=s.latency_aware, workers=c.workers,
+                       out=str(out or eval_dir(step, ctx)), progress=c.progress)
+
+
+def eval_dir(step: Step, ctx: Context) -> Path:
+    return ctx.paths["eval"] / step.name.removeprefix("eval_")
+
+
+def expected_config_id(cmd) -> str | None:
+    """The episode config id `fawam eval` would give `cmd` now; None while a checkpoint is missing."""
+    from fawam.eval.config import config_id, episode_config
+    from fawam.eval.run import checkpoint_ids
+    from fawam.files import to_jsonable
+
+    try:
+        return config_id(to_jsonable(episode_config(cmd, checkpoint_ids(cmd))))
+    except FileNotFoundError:
+        return None
+
+
+def _eval_done(step: Step, ctx: Context) -> bool:
+    from fawam.eval.run import INFO_FILE
+
+    cmd = eval_command(step, ctx)
+    info = _read_json(cmd.out_dir / INFO_FILE)
+    if not info or info.get("config_id") != expected_config_id(cmd):
+        return False
+    have = {(e["task"], e["trial"]) for e in info["episodes"]}
+    return all((t, i) in have for t in cmd.task_list for i in range(cmd.trials))
+
+
+def _eval(step: Step, ctx: Context) -> dict:
+    from fawam.eval.run import run_eval
+
+    info = run_eval(eval_command(step, ctx))
+    o = info["overall"]
+    return {"successes": o["successes"], "episodes": o["episodes"], "config_id": info["config_id"]}
+
+
+# ---- the drawn rollout behind the wrench figure --------------------------------------------------
+
+def _trace_done(step: Step, ctx: Context) -> bool:
+    cmd = eval_command(step, ctx, out=ctx.paths["trace"])
+    meta = _read_json(ctx.paths["trace"] / TRACE_FILE)
+    return bool(meta) and (ctx.paths["trace"] / TRACE_ARRAYS).is_file() and \
+        meta.get("config_id") == expected_config_id(cmd)
+
+
+def _trace(step: Step, ctx: Context) -> dict:
+    """One FAWAM episode (with its corrector, perturbed: where the corrector acts) drawn by the
+    evaluation's own runner: measured filtered wrench, the decoder's predicted wrench and the gate."""
+    import numpy as np
+
+    from fawam.data.store import provenance
+    from fawam.eval.rollout import TaskRunner
+    from fawam.eval.run import checkpoint_ids
+    from fawam.eval.video import predicted_wrench
+    from fawam.files import to_jsonable, write_text_atomic
+
+    cmd = eval_command(step, ctx, out=ctx.paths["trace"])
+    cmd.validate()
+    task, seed = cmd.task_list[0], EVAL_FIRST_SEED
+    runner = TaskRunner(task, cmd, render=True)
+    try:
+        record, drawing = runner.run(seed, draw=True)
+    finally:
+        runner.close()
+    tr, out = drawing["trace"], ctx.paths["trace"]
+    out.mkdir(parents=True, exist_ok=True)
+    gates = np.array(drawing["gates"], dtype=np.float64).reshape(-1, 2)      # [calls, (t_s, gate)]
+    np.savez_compressed(out / TRACE_ARRAYS, t_s=np.asarray(tr["t_s"]), measured=np.asarray(tr["wrench_filtered"]),
+                        predicted=predicted_wrench(tr, drawing["chunks"]), gates=gates,
+                        corrected=np.asarray(tr["corrected"]))
+    meta = {"task": task, "seed": seed, "tau": cmd.tau, "command": dataclasses.asdict(cmd),
+            "config_id": expected_config_id(cmd), "checkpoint_ids": checkpoint_ids(cmd),
+            "provenance": provenance(), "record": record}
+    write_text_atomic(out / TRACE_FILE, json.dumps(to_jsonable(meta, nonfinite_as_null=True), indent=1))
+    return {"success": record["success"], "gate_activations": record["gate_activations"]}
+
+
+# ---- dispatch ------------------------------------------------------------------------------------
+
+_KINDS = {"collect": (_collect_done, _collect), "train": (_train_done, _train),
+          "interventions": (_interventions_done, _interventions), "eval": (_eval_done, _eval),
+          "trace": (_trace_done, _trace)}
+
+
+def done(step: Step, ctx: Context) -> bool:
+    return _KINDS[step.kind][0](step, ctx)
+
+
+def execute(step: Step, ctx: Context) -> dict:
+    return _KINDS[step.kind][1](step, ctx)
