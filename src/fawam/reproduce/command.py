@@ -85,6 +85,7 @@ class ReproduceCommand:
 def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
     """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
     from fawam.reproduce.ledger import StageProgress, eta
+    from fawam.reproduce.plan import dependants
     from fawam.reproduce.steps import done, execute
 
     by_name = {s.name: s for s in plan}
@@ -95,6 +96,8 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
             finished[step.name] = done(step, ctx)
         return finished[step.name]
 
+    for step in selected:           # up front, so that the ETA counts only the steps left to run
+        complete(step)
     progress = StageProgress(len(selected), ctx.cmd.progress)
     outcomes = {}
     try:
@@ -113,6 +116,8 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "blocked", None, f"needs {', '.join(missing)} (not complete)")
                 continue
             t0 = time.perf_counter()
+            for name in dependants(plan, step.name):   # found complete on the old artifact: ask again
+                finished.pop(name, None)
             try:
                 detail = execute(step, ctx)
                 finished.pop(step.name, None)
@@ -123,7 +128,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
             except Exception as e:  # noqa: BLE001 - one failed step must not stop the independent ones
                 wall = time.perf_counter() - t0
                 traceback.print_exc(file=sys.stderr)
-                error = f"{type(e).__name__}: {e}".strip().splitlines()[-1][:400]
+                error = f"{type(e).__name__}: {e}".strip().splitlines()[0][:400]
                 ledger.record(step.name, status="failed", error=error, wall_s=round(wall, 2), units=step.units,
                               rate_key=step.rate_key)
                 outcomes[step.name] = "failed"

@@ -201,6 +201,15 @@ def eval_steps(cmd, tasks: tuple) -> list[Step]:
     return out
 
 
+def dependants(plan: list[Step], name: str) -> set[str]:
+    """The steps that read `name`'s artifact, directly or through others."""
+    out: set[str] = set()
+    for s in plan:                  # plan order: a step comes after everything it needs
+        if name in s.needs or out & set(s.needs):
+            out.add(s.name)
+    return out
+
+
 # ---- --only --------------------------------------------------------------------------------------
 
 def names(plan: list[Step]) -> set[str]:

@@ -1,0 +1,266 @@
+"""`fawam reproduce`: the plan runs every variant on one budget, a tiny reproduction runs end to end
+and writes its report, a rerun retrains nothing, the claims follow their written rule, and bad
+options are refused before anything runs."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import fawam.presets as presets
+from fawam.cli import build_parser, main, options
+from fawam.eval.config import EvalCommand, config_id, episode_config, runtime_config
+from fawam.presets import EVAL_FIRST_SEED, PRESET_NAMES, TRAIN_PRESETS
+from fawam.reproduce import claims
+from fawam.reproduce.command import ReproduceCommand, run_steps
+from fawam.reproduce.ledger import Ledger
+from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, build_plan, select, tau_row
+from fawam.reproduce.results import row_result
+from fawam.reproduce.steps import Context, eval_command, train_argv, train_command
+from fawam.train.command import TrainCommand
+
+TASK = "wipe_vase"          # a tau-sweep task, so that one task exercises every table
+VARIANTS = ("action", "obs_only", "ge_act", "vla_none", "vla_forcevla", "vla_tavla")
+
+
+def _plan(**kw):
+    cmd = ReproduceCommand(**{"preset": "tiny", "trials": 3, "perturb_trials": 2, **kw})
+    return cmd, {s.name: s for s in build_plan(cmd)}
+
+
+# ---- the plan ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("preset", PRESET_NAMES)
+def test_every_variant_trains_with_the_action_stages_steps_x_batch(preset):
+    cmd, plan = _plan(preset=preset)
+    action = TRAIN_PRESETS[preset].action
+    assert {plan[v].units for v in VARIANTS} == {action.steps * action.batch_size}
+    ctx = Context(cmd, ("erase_whiteboard", "peel_cucumber", "pivot_box", "wipe_vase"))
+    for v in VARIANTS:          # one demonstration store and the preset's budget for all of them
+        c = train_command(plan[v], ctx)
+        assert c.preset == preset and c.data == str(ctx.paths["demos"]) and c.tasks is None
+
+
+def test_a_preset_whose_baselines_would_train_less_is_refused(monkeypatch):
+    tiny = TRAIN_PRESETS["tiny"]
+    monkeypatch.setitem(TRAIN_PRESETS, "tiny", dataclasses.replace(tiny, vla=dataclasses.replace(tiny.vla, steps=10)))
+    with pytest.raises(ValueError, match="same steps x batch"):
+        _plan()
+
+
+def test_the_plan_maps_every_row_to_its_command():
+    cmd, plan = _plan()
+    ctx = Context(cmd, ("peel_cucumber", "wipe_vase"))
+    ge, obs = train_command(plan["ge_act"], ctx), train_command(plan["obs_only"], ctx)
+    assert (ge.use_force_obs, ge.predict_wrench, ge.run_name) == (False, False, "ge_act")
+    assert (obs.use_force_obs, obs.predict_wrench, obs.run_name) == (True, False, "obs_only")
+    assert [train_command(plan[f"vla_{f}"], ctx).vla_force for f in ("none", "forcevla", "tavla")] == \
+        ["none", "forcevla", "tavla"]
+    full, ro = train_command(plan["residual"], ctx), train_command(plan["residual_res_only"], ctx)
+    assert full.variant == "full" and full.force_encoder.endswith("runs/action/final")
+    assert full.intervention_data[0].endswith("interventions_action")
+    assert ro.variant == "res_only" and ro.force_encoder == "fresh" and ro.intervention_data[0].endswith(
+        "interventions_ge_act")
+    assert plan["interventions_ge_act"].spec == "ge_act" and plan["interventions"].spec == "action"
+    ev = {n: eval_command(s, ctx) for n, s in plan.items() if s.kind == "eval"}
+    for row, _, policy, corrector in MAIN_ROWS:
+        assert ev[f"eval_{row}"].policy.endswith(f"runs/{policy}/final") and ev[f"eval_{row}_latency"].latency_aware
+        assert (ev[f"eval_{row}"].corrector is None) == (corrector is None)
+    assert ev["eval_res_only"].policy.endswith("runs/ge_act/final") and \
+        ev["eval_res_only"].corrector.endswith("runs/residual_res_only/final")
+    hz = ev["eval_fawam_perturb_hz120"]
+    assert hz.perturbation and hz.corrector_hz == 120 and hz.trials == 2 and ev["eval_fawam_perturb"].corrector_hz == 10
+    assert [ev[f"eval_{tau_row(t)}"].tau for t in TAU_SWEEP] == list(TAU_SWEEP)
+    assert ev["eval_fawam_tau0"].task_list == ("peel_cucumber", "wipe_vase") and ev["eval_fawam"].trials == 3
+    assert {s.policy for s in ev.values() if s.policy.startswith("scripted:")} == \
+        {"scripted:privileged", "scripted:noisy", "scripted:noisy_force"}
+
+
+def test_without_a_tau_task_the_sweep_is_not_planned_and_only_selects_by_group():
+    _, plan = _plan(tasks=("erase_whiteboard",))
+    assert not [n for n in plan if "tau" in n]
+    steps = list(plan.values())
+    assert {s.name for s in select(steps, ("latency",))} == {f"eval_{r}_latency" for r, *_ in MAIN_ROWS}
+    assert {s.name for s in select(steps, ("ablation",))} >= {"eval_ge_act", "eval_obs_only", "eval_fawam_base",
+                                                             "eval_res_only", "eval_fawam", "residual_res_only"}
+
+
+def test_a_training_command_passes_through_the_cli_unchanged():
+    cmd, plan = _plan(tasks=(TASK,), threads=1)
+    parser = build_parser()
+    for name in ("ge_act", "obs_only", "vla_tavla", "residual_res_only"):
+        c = train_command(plan[name], Context(cmd, (TASK,)))
+        assert options(TrainCommand, parser.parse_args(["train", *train_argv(c)])) == c
+
+
+# ---- options -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, message", [(["--only", "stage9"], "unknown step or group"),
+                                           (["--trials", "0"], "--trials must be >= 1"),
+                                           (["--perturb-trials", "0"], "--perturb-trials must be >= 1")])
+def test_bad_options_are_usage_errors_before_anything_runs(tmp_path, capsys, argv, message):
+    assert main(["reproduce", "--preset", "tiny", "--out", str(tmp_path / "r"), *argv]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "r").exists()
+
+
+def test_help_does_not_import_torch():
+    code = ("import sys\nfrom fawam.cli import main\ntry:\n    main(['reproduce', '--help'])\nexcept SystemExit:\n"
+            "    pass\nassert 'torch' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+def test_corrector_hz_reaches_the_runtime_and_the_episode_config_id():
+    base = EvalCommand(policy="scripted:noisy")
+    fast = dataclasses.replace(base, corrector_hz=120.0)
+    assert runtime_config(fast, video=False).corrector_hz == 120.0 and runtime_config(base, False).corrector_hz == 10
+    assert config_id(episode_config(base, {})) != config_id(episode_config(fast, {}))
+    with pytest.raises(ValueError, match="7.0 Hz"):
+        dataclasses.replace(base, corrector_hz=7.0).validate()      # not a whole number of 120 Hz ticks
+
+
+# ---- the claims rule ---------------------------------------------------------------------------
+
+def _info(successes: int, n: int, task: str = TASK, times=None) -> dict:
+    """A synthetic eval_info.json: `successes` of n trials of one task succeed (in `times` s)."""
+    times = times or [20.0] * successes
+    eps = [{"task": task, "trial": i, "success": i < successes, "failure_reason": None if i < successes else "jammed",
+            "time_to_success_s": times[i] if i < successes else None, "chunk_latency_s": {"median": 0.01}}
+           for i in range(n)]
+    return {"config_id": "x", "episodes": eps}
+
+
+def _rows(**infos) -> dict:
+    return {k: row_result(k, k, v, (TASK,), len(v["episodes"])) for k, v in infos.items()}
+
+
+def test_a_difference_holds_only_when_the_wilson_intervals_separate():
+    assert claims.beats(_rows(a=_info(19, 20))["a"].overall, _rows(b=_info(5, 20))["b"].overall) == claims.HOLDS
+    assert claims.beats(_rows(a=_info(5, 20))["a"].overall, _rows(b=_info(19, 20))["b"].overall) == claims.FAILS
+    one_episode = claims.beats(_rows(a=_info(15, 20))["a"].overall, _rows(b=_info(14, 20))["b"].overall)
+    assert one_episode == claims.NOISE
+    verdicts = {v.key: v for v in claims.evaluate_claims(_rows(fawam=_info(18, 20), res_only=_info(6, 20),
+                                                               obs_only=_info(12, 20), fawam_base=_info(11, 20)))}
+    assert verdicts["res_lt_full"].verdict == claims.HOLDS
+    assert verdicts["obs_lt_obs_pre"].verdict == claims.NOISE and "-5.0 points" in verdicts["obs_lt_obs_pre"].ours
+    assert verdicts["force_beats_vision"].verdict == claims.NOT_RUN     # no VLA row in these rows
+    assert verdicts["full_best"].verdict == claims.NOISE                 # 18/20 against 12/20 overlaps
+
+
+def test_tau_and_time_claims_follow_their_rules():
+    sweep = {tau_row(t): _info(k, 20) for t, k in zip(TAU_SWEEP, (4, 10, 15, 18, 14))}
+    assert claims.tau_near_best(_rows(**sweep), (TASK,)).verdict == claims.HOLDS
+    sweep[tau_row(0.2)] = _info(20, 20)
+    sweep[tau_row(0.8)] = _info(8, 20)
+    assert claims.tau_near_best(_rows(**sweep), (TASK,)).verdict == claims.FAILS
+    flat = {tau_row(t): _info(10, 20) for t in TAU_SWEEP}
+    assert claims.tau_near_best(_rows(**flat), (TASK,)).verdict == claims.NOISE
+    fast, slow = _info(10, 10, times=[20.0 + i % 3 for i in range(10)]), _info(10, 10, times=[40.0 + i % 3 for i in range(10)])
+    assert claims.faster(*_rows(a=fast, b=slow).values())[0] == claims.HOLDS
+    assert claims.faster(*_rows(a=slow, b=fast).values())[0] == claims.FAILS
+    near = _info(10, 10, times=[20.5 + i % 3 for i in range(10)])
+    assert claims.faster(*_rows(a=fast, b=near).values())[0] == claims.NOISE
+    assert claims.faster(*_rows(a=_info(1, 10), b=slow).values())[0] == claims.NOT_RUN   # one success: no variance
+
+
+# ---- the runner: outcomes in the ledger ----------------------------------------------------------
+
+def test_a_failed_step_blocks_its_dependants_and_not_the_others(tmp_path, monkeypatch):
+    import fawam.reproduce.steps as steps
+
+    cmd, plan = _plan(tasks=(TASK,), out=str(tmp_path))
+    state = {}
+
+    def execute(step, ctx):
+        if step.name == "interventions":
+            raise RuntimeError("the operator could not run")
+        state[step.name] = True
+        return {}
+
+    monkeypatch.setattr(steps, "done", lambda step, ctx: state.get(step.name, False))
+    monkeypatch.setattr(steps, "execute", execute)
+    ledger = Ledger(tmp_path / "stages.json")
+    out = run_steps(list(plan.values()), list(plan.values()), Context(cmd, (TASK,)), ledger)
+    assert out["interventions"] == "failed" and out["residual"] == "blocked" and out["eval_fawam"] == "blocked"
+    assert out["interventions_ge_act"] == out["residual_res_only"] == out["eval_res_only"] == "done"
+    assert out["eval_fawam_base"] == "done"
+    saved = json.loads((tmp_path / "stages.json").read_text())["stages"]
+    assert saved["interventions"]["error"] == "RuntimeError: the operator could not run"
+    assert saved["residual"]["needs"] == ["interventions"] and saved["action"]["wall_s"] >= 0
+
+
+# ---- end to end on the tiny preset -------------------------------------------------------------
+
+@pytest.fixture
+def tiny_chunks_of_one_second(monkeypatch):
+    """The tiny preset with 30-step chunks: the runtime requests a chunk each second and the
+    intervention recorder needs a base action at every 30 Hz step, which tiny's 8-step chunks
+    leave uncovered for 22 of 30 steps (`fawam collect --interventions` fails on a tiny checkpoint)."""
+    windows = presets.WINDOW_PRESETS["tiny"]
+    monkeypatch.setitem(presets.WINDOW_PRESETS, "tiny", dataclasses.replace(windows, chunk_len=30))
+    tiny = presets.MODEL_PRESETS["tiny"]
+
+    def model():
+        m = tiny()
+        m.action = dataclasses.replace(m.action, chunk_len=30)
+        return m
+
+    monkeypatch.setitem(presets.MODEL_PRESETS, "tiny", model)
+
+
+SECTIONS = ("## Main results (paper Table 1)", "## Ablations (paper Table 2)", "## Perturbations (paper Table 3)",
+            "## Gate threshold tau", "## Latency-aware against ideal", "## Claims", "## Execution time",
+            "## Failure reasons", "## Figures", "## Decisions", "## Stages (wall time", "## Config, seeds")
+FIGURES = ("success_main.png", "success_ablation.png", "execution_time.png", "tau.png", "wrench_trace.png",
+           "failures.png")
+
+
+def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(
+        tmp_path, tiny_chunks_of_one_second, capsys):
+    out = tmp_path / "r"
+    argv = ["reproduce", "--preset", "tiny", "--tasks", TASK, "--trials", "1", "--perturb-trials", "1", "--out",
+            str(out), "--threads", "1", "--no-progress"]
+    assert main(argv) == 0
+    ledger = json.loads((out / "stages.json").read_text())["stages"]
+    assert len(ledger) == 38 and {e["status"] for e in ledger.values()} == {"done"}
+    report = (out / "report.md").read_text()
+    for section in SECTIONS:
+        assert section in report
+    assert "not run" not in report.split("## Main results")[1].split("## Claims")[0]     # every table row ran
+    for name in FIGURES:
+        assert (out / "figures" / name).stat().st_size > 0 and f"](figures/{name})" in report
+    # every variant's checkpoint holds the same steps x batch on the same data
+    finals = {v: json.loads((out / "runs" / v / "final" / "config.json").read_text()) for v in VARIANTS}
+    assert {(c["train"]["steps"], c["train"]["batch_size"], c["data"]["root"]) for c in finals.values()} == \
+        {(30, 8, str(out / "data" / "demos_noisy_force"))}
+    hz = json.loads((out / "eval" / "fawam_perturb_hz120" / "eval_info.json").read_text())
+    assert hz["config"]["runtime"]["corrector_hz"] == 120.0 and hz["config"]["perturbation"]
+    assert hz["episodes"][0]["seed"] == EVAL_FIRST_SEED
+    trace = json.loads((out / "trace" / "trace.json").read_text())
+    assert trace["task"] == TASK and trace["record"]["corrector_calls"] > 0
+
+    artifacts = sorted(out.glob("runs/*/final/model.safetensors")) + sorted(out.glob("eval/*/eval_info.json"))
+    assert len(artifacts) == 10 + 24
+    mtimes = {p: p.stat().st_mtime_ns for p in artifacts}
+    capsys.readouterr()
+    assert main(argv) == 0
+    log = capsys.readouterr().err
+    assert log.count("complete, skipped") == 38 and " done in " not in log
+    assert {p: p.stat().st_mtime_ns for p in artifacts} == mtimes
+    again = json.loads((out / "stages.json").read_text())["stages"]
+    assert {k: e["wall_s"] for k, e in again.items()} == {k: e["wall_s"] for k, e in ledger.items()}
+
+
+def test_report_only_on_a_partial_run_says_not_run(tmp_path):
+    out = tmp_path / "r"
+    base = ["reproduce", "--preset", "tiny", "--tasks", TASK, "--trials", "1", "--out", str(out), "--no-progress"]
+    assert main([*base, "--only", "eval_scripted_privileged"]) == 0
+    assert main([*base, "--report-only"]) == 0
+    report = (out / "report.md").read_text()
+    main_table = report.split("## Main results")[1].split("Reference rows")[0]
+    assert main_table.count("not run") >= 6 and "| scripted:privileged | 1/1 |" in report
+    assert "| eval_fawam | not run |" in report and "| eval_scripted_privileged | done |" in report
+    claims_table = report.split("## Claims")[1].split("Rule")[0]
+    assert claims_table.count("**not run**") == 7
