@@ -19,7 +19,7 @@ every run, also when it stops early. `--only` takes step names (collect, ae, ...
 trace) or group names (train, baselines, interventions, residual, eval, main, reference,
 ablation, perturbation, tau, corrector_hz, latency); a step whose inputs are missing is
 reported as blocked, not run with something else. Exit status 0 when every selected step is
-complete, 1 when one failed or was blocked, 2 for bad options.
+complete, 1 when one failed or was blocked, 2 for bad options, 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -161,7 +161,10 @@ def run(cmd: ReproduceCommand) -> int:
         if not cmd.report_only:
             ledger.data.update(preset=cmd.preset, mode=cmd.mode, tasks=list(ctx.tasks), started_at=now_iso())
             outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger)
-    finally:
+    except KeyboardInterrupt:
+        print("fawam reproduce: interrupted; the same command resumes", file=sys.stderr)
+        return 130
+    finally:                   # the report shows what has finished, also after a failure or Ctrl-C
         path = write_report(cmd, plan, ctx, ledger)
         print(f"{path}", flush=True)
     bad = {n: o for n, o in outcomes.items() if o in ("failed", "blocked")}
