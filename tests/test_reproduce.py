@@ -106,10 +106,12 @@ def test_bad_options_are_usage_errors_before_anything_runs(tmp_path, capsys, arg
     assert message in capsys.readouterr().err and not (tmp_path / "r").exists()
 
 
-def test_help_does_not_import_torch():
-    code = ("import sys\nfrom fawam.cli import main\ntry:\n    main(['reproduce', '--help'])\nexcept SystemExit:\n"
-            "    pass\nassert 'torch' not in sys.modules")
-    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+@pytest.mark.parametrize("argv", [["--help"], ["reproduce", "--help"]])
+def test_help_does_not_import_torch(argv):
+    code = (f"import sys\nfrom fawam.cli import main\ntry:\n    main({argv!r})\nexcept SystemExit:\n"
+            "    pass\nassert 'torch' not in sys.modules, 'torch imported'")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and "usage: fawam" in done.stdout, done.stderr
 
 
 def test_corrector_hz_reaches_the_runtime_and_the_episode_config_id():
@@ -117,6 +119,9 @@ def test_corrector_hz_reaches_the_runtime_and_the_episode_config_id():
     fast = dataclasses.replace(base, corrector_hz=120.0)
     assert runtime_config(fast, video=False).corrector_hz == 120.0 and runtime_config(base, False).corrector_hz == 10
     assert config_id(episode_config(base, {})) != config_id(episode_config(fast, {}))
+    parsed = options(EvalCommand, build_parser().parse_args(["eval", "--policy", "scripted:noisy", "--corrector-hz",
+                                                             "120"]))
+    assert parsed == fast
     with pytest.raises(ValueError, match="7.0 Hz"):
         dataclasses.replace(base, corrector_hz=7.0).validate()      # not a whole number of 120 Hz ticks
 

@@ -211,7 +211,8 @@ def write_report(cmd, plan, ctx, ledger) -> Path:
         "",
         f"Simulated tasks ({', '.join(tasks)}), demonstrations by the `{cmd.mode}` expert, {cmd.trials} trials "
         f"per task ({cmd.perturb_trials} perturbed). The paper's numbers are real-robot results (20 trials per "
-        "task, 5 perturbed), quoted from its tables beside ours; they are not expected to match a simulation. "
+        "task, 5 perturbed), quoted from its tables beside ours (\"paper overall\" is its average over its four "
+        "tasks); they are not expected to match a simulation. "
         "Intervals are 95% Wilson score intervals. Rows that have not run say \"not run\".",
         "", f"Git commit: `{prov.get('git_commit')}`.", "",
         "## Main results (paper Table 1)", "", _success_table(rows, [(n, lab) for n, lab, *_ in MAIN_ROWS], tasks,
