@@ -269,3 +269,9 @@ def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     assert "| eval_fawam | not run |" in report and "| eval_scripted_privileged | done |" in report
     claims_table = report.split("## Claims")[1].split("Rule")[0]
     assert claims_table.count("**not run**") == 7
+    # an eval_info.json of another config (say, older checkpoints) is no row of this run
+    info_path = out / "eval" / "scripted_privileged" / "eval_info.json"
+    info_path.write_text(json.dumps({**json.loads(info_path.read_text()), "config_id": "0123456789abcdef"}))
+    assert main([*base, "--report-only"]) == 0
+    report = (out / "report.md").read_text()
+    assert "| scripted:privileged | 1/1 |" not in report and "stale eval_info.json, config 0123456789abcdef" in report

@@ -68,7 +68,7 @@ def time_bars(rows: dict, names: list[str], tasks, path: Path) -> Path | None:
     for j, n in enumerate(names):
         means = [np.mean(rows[n].times_s.get(t) or [np.nan]) for t in tasks]
         xs = np.arange(len(tasks)) + (j - (len(names) - 1) / 2) * width
-        ax.bar(xs, means, width, label=rows[n].label)
+        ax.bar(xs, means, width, color=f"C{j}", label=rows[n].label)   # explicit: the outlines take no colour
         if n in EXECUTION_TIME_S:
             from fawam.suite import TASK_NAMES
 

@@ -67,7 +67,7 @@ def row_result(name: str, label: str, info: dict, tasks, trials: int) -> Row:
 def load_rows(plan, ctx, ledger) -> dict[str, Row]:
     """Every eval step of the plan as a row; rows without an eval_info.json say why not."""
     from fawam.eval.run import INFO_FILE
-    from fawam.reproduce.steps import eval_dir
+    from fawam.reproduce.steps import eval_command, eval_dir, expected_config_id
 
     rows = {}
     for step in (s for s in plan if s.kind == "eval"):
@@ -80,6 +80,12 @@ def load_rows(plan, ctx, ledger) -> dict[str, Row]:
         except (OSError, ValueError):
             rows[name] = Row(name, step.label, step.spec.tasks, step.spec.trials,
                              note="not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
+            continue
+        expected = expected_config_id(eval_command(step, ctx))
+        if info.get("config_id") != expected:   # made with other checkpoints or settings: not this run's row
+            rows[name] = Row(name, step.label, step.spec.tasks, step.spec.trials,
+                             note=f"not run with this run's checkpoints and settings (stale {INFO_FILE}, config "
+                                  f"{info.get('config_id')}; expected {expected})")
             continue
         row = row_result(name, step.label, info, step.spec.tasks, step.spec.trials)
         if entry.get("status") in why:          # the numbers on disk predate a failed rerun
