@@ -9,7 +9,7 @@ import pytest
 from test_policy import make_policy, save_policy
 
 from fawam.cli import main
-from fawam.eval.config import EvalCommand
+from fawam.eval.config import EvalCommand, runtime_config
 from fawam.eval.rollout import TaskRunner
 from fawam.eval.run import checkpoint_ids, run_eval
 from fawam.eval.stats import wilson_interval
@@ -127,6 +127,10 @@ def test_a_checkpoint_policy_sees_images_of_its_size_and_is_named_by_its_module_
     runner.close()
     modules = json.loads((path / "config.json").read_text())["modules"]
     assert checkpoint_ids(cmd) == {"policy": modules, "corrector": None}
+    # the loop requests a chunk as the checkpoint's own runs out (tiny: 8 actions), never holding still
+    chunk_len = json.loads((path / "config.json").read_text())["windows"]["chunk_len"]
+    assert runtime_config(cmd, video=False).period_s == pytest.approx(chunk_len / 30) and chunk_len < 30
+    assert runtime_config(_cmd(tmp_path), video=False).period_s == 1.0          # a scripted policy: 1 s
     scripted = TaskRunner("erase_whiteboard", _cmd(tmp_path), render=False)   # reads no image: none rendered
     scripted.robot.reset(seed=EVAL_FIRST_SEED)
     assert "images" not in scripted.robot.observe()

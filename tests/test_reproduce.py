@@ -199,9 +199,10 @@ def test_a_failed_step_blocks_its_dependants_and_not_the_others(tmp_path, monkey
 
 @pytest.fixture
 def tiny_chunks_of_one_second(monkeypatch):
-    """The tiny preset with 30-step chunks: the runtime requests a chunk each second and the
-    intervention recorder needs a base action at every 30 Hz step, which tiny's 8-step chunks
-    leave uncovered for 22 of 30 steps (`fawam collect --interventions` fails on a tiny checkpoint)."""
+    """The tiny preset with 30-step chunks, so that the untrained tiny policy runs 1 s open loop
+    per chunk and the operator finds something to correct on the one task here: with tiny's
+    8-step chunks (the loop replans every 0.27 s) it may correct nothing, and stage 3 refuses an
+    intervention store without a corrected frame."""
     windows = presets.WINDOW_PRESETS["tiny"]
     monkeypatch.setitem(presets.WINDOW_PRESETS, "tiny", dataclasses.replace(windows, chunk_len=30))
     tiny = presets.MODEL_PRESETS["tiny"]

@@ -191,7 +191,8 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     import mujoco
 
     from fawam.data.store import write_episode
-    from fawam.policies.load import load_policy
+    from fawam.policies.load import load_policy, policy_chunk_len
+    from fawam.runtime import RuntimeConfig
     from fawam.sim.operator import InterventionOperator, OperatorConfig, operator_seed
 
     seed = job.first_seed + index
@@ -201,7 +202,10 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     meta = {"task": job.task, "kind": "intervention", "policy": job.policy,
             "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
             "operator": {"config": op_cfg.to_dict(), "seed": operator_seed(seed)}}
-    episode, _ = run_intervention_episode(env, load_policy(job.policy, env), seed, operator,
+    # The loop asks for a chunk once the last one is spent (1 s at the paper's 30 actions; a
+    # shorter-chunk checkpoint, the `tiny` preset's, replans sooner: every step needs an action).
+    config = RuntimeConfig(chunk_len=policy_chunk_len(job.policy))
+    episode, _ = run_intervention_episode(env, load_policy(job.policy, env), seed, operator, config=config,
                                           recorder_kw={"index": index, "meta": meta})
     t_sim = time.perf_counter() - t0
     summary = operator.summary()

@@ -96,8 +96,13 @@ def config_id(config: dict) -> str:
 def runtime_config(cmd: EvalCommand, video: bool):
     """The loop's config: the paper's rates (RuntimeConfig's defaults) but this run's corrector
     rate, its gate threshold and latency mode, and the per-tick trace where a video is drawn from it."""
+    from fawam.policies.load import policy_chunk_len
     from fawam.runtime import RuntimeConfig
 
+    # The loop's T is the policy's own (30 for the paper's; the `tiny` preset's checkpoints hold
+    # 8): a chunk is requested as the last one runs out, never after holding still. A policy
+    # server's is not known here: the paper's 30.
+    chunk_len = 30 if cmd.remote else policy_chunk_len(cmd.policy)
     return RuntimeConfig(corrector_hz=float(cmd.corrector_hz), tau=float(cmd.tau),
-                         latency_aware=bool(cmd.latency_aware), record_trace=video,
+                         latency_aware=bool(cmd.latency_aware), record_trace=video, chunk_len=chunk_len,
                          chunk_period_s=cmd.chunk_period_s, splice_blend_steps=int(cmd.splice_blend_steps))

@@ -61,3 +61,13 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
 
     h, w = read_config(arg)["model"]["image_hw"]
     return int(w), int(h)
+
+
+def policy_chunk_len(spec: str) -> int:
+    """Actions per chunk of a policy: a checkpoint's training windows; a scripted policy's 30 (1 s)."""
+    kind, arg = parse_policy_spec(spec)
+    if kind == SCRIPTED_PREFIX:
+        return 30
+    from fawam.policies.checkpoint import read_config
+
+    return int(read_config(arg)["windows"]["chunk_len"])

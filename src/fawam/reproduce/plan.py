@@ -23,7 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, RESIDUAL_EPOCHS, TRAIN_PRESETS, get_preset)
+from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES, RESIDUAL_EPOCHS,
+                           TRAIN_PRESETS, get_preset)
 from fawam.suite import TASK_NAMES
 
 TAU_SWEEP = (0.0, 0.2, 0.5, 0.8, 0.99)          # paper Appendix, "Residual Activation Threshold"
@@ -142,14 +143,15 @@ def build_plan(cmd) -> list[Step]:
     p = cmd.preset
     tasks = tuple(cmd.tasks) if cmd.tasks else TASK_NAMES
     demos = get_preset(COLLECT_PRESETS, p).demos_per_task
-    n_int = get_preset(INTERVENTION_EPISODES, p)
+    n_int, n_pert = get_preset(INTERVENTION_EPISODES, p), get_preset(INTERVENTION_PERTURBED_EPISODES, p)
     steps = [Step("collect", "collect", f"demonstrations ({cmd.mode}, {demos} per task)", ("collect",), (),
                   None, demos * len(tasks), "collect")]
     steps += _train_steps(p)
     for base, label in (("action", "FAWAM base"), ("ge_act", "GE-Act base")):
         name = "interventions" if base == "action" else f"interventions_{base}"
-        steps.append(Step(name, "interventions", f"operator interventions on the {label} ({n_int} per task)",
-                          ("interventions",), (base,), base, n_int * len(tasks), "interventions"))
+        steps.append(Step(name, "interventions", f"operator interventions on the {label} ({n_int} nominal + "
+                          f"{n_pert} perturbed per task)", ("interventions",), (base,), base,
+                          (n_int + n_pert) * len(tasks), "interventions"))
     epochs = budget(p, "residual")["epochs"]
     steps += [
         Step("residual", "train", "stage 3: FAWAM corrector (full)", ("train", "residual"), ("interventions", "action"),

@@ -162,14 +162,16 @@ def _provenance_table(rows) -> str:
 
 
 def _config_section(cmd, commit) -> str:
-    from fawam.presets import COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED
+    from fawam.presets import (COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED,
+                               INTERVENTION_PERTURBED_EPISODES)
 
     p = cmd.preset
     b = {s: budget(p, s) for s in ("ae", "video", "action", "vla", "residual")}
     lines = [f"- command: `{json.dumps(dataclasses.asdict(cmd), sort_keys=True)}`",
              f"- git commit now: `{commit.get('git_commit')}` (dirty: {commit.get('git_dirty')})",
              f"- demonstrations: {COLLECT_PRESETS[p].demos_per_task} per task, seeds 0..; interventions: "
-             f"{INTERVENTION_EPISODES[p]} per task, seeds {INTERVENTION_FIRST_SEED}..; evaluation seeds "
+             f"{INTERVENTION_EPISODES[p]} nominal + {INTERVENTION_PERTURBED_EPISODES[p]} perturbed per task, seeds "
+             f"{INTERVENTION_FIRST_SEED}..; evaluation seeds "
              f"{EVAL_FIRST_SEED} + trial",
              "- training budgets (steps x batch, seed): " + ", ".join(
                  f"{s} {v['steps']} x {v['batch_size']} (seed {v['seed']})" for s, v in b.items() if s != "residual")

@@ -22,7 +22,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from fawam.presets import COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, get_preset
+from fawam.presets import (COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
+                           get_preset)
 from fawam.reproduce.plan import Step, budget, interventions_root, paths
 
 TRACE_FILE = "trace.json"
@@ -97,8 +98,13 @@ def _interventions_policy(step: Step, ctx: Context) -> str:
     return str(ctx.final(step.spec))
 
 
+def _intervention_counts(preset: str) -> tuple[int, int]:
+    """(nominal, perturbed) intervention episodes per task: the perturbed ones follow the nominal."""
+    return get_preset(INTERVENTION_EPISODES, preset), get_preset(INTERVENTION_PERTURBED_EPISODES, preset)
+
+
 def _interventions_done(step: Step, ctx: Context) -> bool:
-    n = get_preset(INTERVENTION_EPISODES, ctx.cmd.preset)
+    n = sum(_intervention_counts(ctx.cmd.preset))
     return _store_complete(interventions_root(ctx.cmd.out_dir, step.spec), ctx.tasks, n, "policy",
                            _interventions_policy(step, ctx))
 
@@ -108,10 +114,10 @@ def _interventions(step: Step, ctx: Context) -> dict:
     from fawam.presets import INTERVENTION_FIRST_SEED
 
     c = ctx.cmd
-    n = get_preset(INTERVENTION_EPISODES, c.preset)
+    n, n_perturbed = _intervention_counts(c.preset)
     root, policy = interventions_root(c.out_dir, step.spec), _interventions_policy(step, ctx)
     out = {t: collect_interventions(t, n, root, policy=policy, workers=c.workers, first_seed=INTERVENTION_FIRST_SEED,
-                                    progress=c.progress) for t in ctx.tasks}
+                                    progress=c.progress, perturbed_episodes=n_perturbed) for t in ctx.tasks}
     result = _check_collected(out)
     result["with_interventions"] = sum(s["with_interventions"] for s in out.values())
     return result
