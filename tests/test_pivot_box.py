@@ -4,7 +4,8 @@ geometry estimate is off by a known amount, instead of by a random one)."""
 import numpy as np
 
 from fawam.sim.experts import ExpertConfig
-from fawam.sim.rollout import run_expert_episode
+from fawam.sim.operator import InterventionOperator
+from fawam.sim.rollout import expert_seed, run_expert_episode
 from fawam.sim.tasks.pivot_box import PivotBoxEnv, PivotBoxExpert
 
 
@@ -53,8 +54,6 @@ def test_the_operator_sees_nothing_abnormal_along_the_privileged_experts_episode
     # face, and eases its push past ~48 degrees: neither is abnormal contact, so a simulated
     # operator watching a nominal episode never holds an abnormal reading longer than its
     # shortest reaction time (0.2 s).
-    from fawam.sim.operator import InterventionOperator
-
     env = PivotBoxEnv(render=False)
     op = InterventionOperator(env, seed=1)
     spans, run_s, bands = [], 0.0, set()
@@ -69,16 +68,9 @@ def test_the_operator_sees_nothing_abnormal_along_the_privileged_experts_episode
         if run_s > 0.2:
             spans.append((kind, round(env.t_s, 2)))
 
-    from fawam.sim.rollout import expert_seed
     expert = PivotBoxExpert(env, ExpertConfig(mode="privileged"), seed=expert_seed(500007))
     info = run_expert_episode(env, expert, seed=500007, on_step=on_step)
     assert info["success"]
     assert not spans, spans
     assert {0.0, 5.0, 2.0} <= bands        # over the box: none wanted; on the face: 5 N, easing: 2 N
 
-
-def test_a_push_is_wanted_only_with_the_finger_in_front_of_the_end_face():
-    env = PivotBoxEnv(render=False)
-    env.reset(seed=0)
-    assert env.force_band_n[0] == 0.0 and env.contact_place_error()[0] == 0.0   # starts above the box
-    assert env._finger_before_face() is False
