@@ -156,7 +156,8 @@ def train_argv(cmd) -> list[str]:
 
 
 def _same_path(a, b) -> bool:
-    return os.path.abspath(str(a)) == os.path.abspath(str(b))
+    """One directory: a checkpoint records its data root as given, relative or through a link."""
+    return os.path.realpath(str(a)) == os.path.realpath(str(b))
 
 
 def _train_done(step: Step, ctx: Context) -> bool:
