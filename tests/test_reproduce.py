@@ -16,9 +16,9 @@ from fawam.presets import EVAL_FIRST_SEED, PRESET_NAMES, TRAIN_PRESETS
 from fawam.reproduce import claims
 from fawam.reproduce.command import ReproduceCommand, run_steps
 from fawam.reproduce.ledger import Ledger
-from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, build_plan, select, tau_row
+from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, budget, build_plan, select, tau_row
 from fawam.reproduce.results import row_result
-from fawam.reproduce.steps import Context, eval_command, train_argv, train_command
+from fawam.reproduce.steps import Context, done, eval_command, train_argv, train_command
 from fawam.train.command import TrainCommand
 
 TASK = "wipe_vase"          # a tau-sweep task, so that one task exercises every table
@@ -220,6 +220,27 @@ SECTIONS = ("## Main results (paper Table 1)", "## Ablations (paper Table 2)", "
             "## Failure reasons", "## Figures", "## Decisions", "## Stages (wall time", "## Config, seeds")
 FIGURES = ("success_main.png", "success_ablation.png", "execution_time.png", "tau.png", "wrench_trace.png",
            "failures.png")
+
+
+def test_a_checkpoint_counts_as_trained_on_this_store_through_a_link_and_not_on_another(tmp_path):
+    cmd, plan = _plan(out=str(tmp_path / "r"), tasks=(TASK,))
+    ctx = Context(cmd, (TASK,))
+    store = tmp_path / "store"
+    store.mkdir()
+    ctx.paths["demos"].parent.mkdir(parents=True)
+    ctx.paths["demos"].symlink_to(store)          # data/demos_<mode> linked to a store collected elsewhere
+    b = budget("tiny", "ae")
+    final = ctx.final("ae")
+    final.mkdir(parents=True)
+
+    def trained_on(root):
+        (final / "config.json").write_text(json.dumps({
+            "stage": "ae", "step": b["steps"], "train": {"steps": b["steps"], "batch_size": b["batch_size"]},
+            "data": {"root": str(root), "tasks": [TASK]}}))
+        return done(plan["ae"], ctx)
+
+    assert trained_on(store) and trained_on(ctx.paths["demos"])
+    assert not trained_on(tmp_path / "another_store")
 
 
 def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(
