@@ -86,7 +86,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
     """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
     from fawam.reproduce.ledger import StageProgress, eta
     from fawam.reproduce.plan import dependants
-    from fawam.reproduce.steps import done, execute
+    from fawam.reproduce.steps import done, execute, recorded_wall_s
 
     by_name = {s.name: s for s in plan}
     finished: dict[str, bool] = {}
@@ -104,7 +104,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
         for i, step in enumerate(selected):
             progress.start(step, eta([s for s in selected[i:] if not finished.get(s.name)], ledger.rates_s()))
             if complete(step):
-                ledger.checked(step.name, step)
+                ledger.checked(step.name, step, recorded_wall_s(step, ctx))
                 outcomes[step.name] = "skipped"
                 progress.end(step, "complete, skipped", None)
                 continue

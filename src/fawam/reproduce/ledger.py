@@ -41,12 +41,15 @@ class Ledger:
         self.stages[name] = {**entry, "finished_at": now_iso()}
         self.save()
 
-    def checked(self, name: str, step) -> None:
-        """A step found complete: its old entry stays (a step completed by hand gets one without a time)."""
+    def checked(self, name: str, step, recorded_wall_s: float | None = None) -> None:
+        """A step found complete: its old entry stays. A step completed outside this ledger gets one
+        with the time its own run recorded (a training run's metrics.csv), or none."""
         old = self.stages.get(name)
         if old is None or old.get("status") != "done":
-            old = {"status": "done", "wall_s": None, "units": step.units, "rate_key": step.rate_key,
-                   "detail": {"note": "found complete; not run by this ledger"}}
+            note = "found complete; not run by this ledger" + (
+                "; wall time from the run's own metrics.csv" if recorded_wall_s is not None else "")
+            old = {"status": "done", "wall_s": recorded_wall_s, "units": step.units, "rate_key": step.rate_key,
+                   "detail": {"note": note}}
         self.stages[name] = {**old, "checked_at": now_iso()}
         self.save()
 
