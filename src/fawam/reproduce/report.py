@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fawam.reproduce import claims as claims_mod
 from fawam.reproduce import figures
+from fawam.reproduce.ledger import format_s
 from fawam.reproduce.paper import EXECUTION_TIME_S, TABLE3, paper_overall, paper_per_task
 from fawam.reproduce.plan import (ABLATION_ROWS, FAST_CORRECTOR_HZ, MAIN_ROWS, PAPER_CORRECTOR_HZ, REFERENCE_ROWS,
                                   TAU_SWEEP, TAU_TASKS, budget, tau_row)
@@ -138,10 +139,12 @@ def _stages_table(plan, ledger) -> str:
             body.append([s.name, "not run", "-", "-", ""])
             continue
         wall = "-" if e.get("wall_s") is None else f"{e['wall_s']:.1f}"
-        note = e.get("error") or (f"needs {', '.join(e['needs'])}" if e.get("needs") else "")
+        note = e.get("error") or (f"needs {', '.join(e['needs'])}" if e.get("needs") else "") or \
+            (e.get("detail") or {}).get("note", "")
         body.append([s.name, e["status"], wall, e.get("finished_at", "-"), note.replace("|", "/")[:160]])
     total = sum(e.get("wall_s") or 0 for e in ledger.stages.values())
-    return _table(["step", "status", "wall (s)", "finished", "note"], body) + f"\n\nTotal wall time: {total:.0f} s."
+    return _table(["step", "status", "wall (s)", "finished", "note"], body) + \
+        f"\n\nTotal wall time: {total:.0f} s ({format_s(total)})."
 
 
 def _provenance_table(rows) -> str:
