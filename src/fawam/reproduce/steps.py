@@ -160,10 +160,13 @@ def _same_path(a, b) -> bool:
     return os.path.realpath(str(a)) == os.path.realpath(str(b))
 
 
+def _run_dir(step: Step, ctx: Context) -> Path:
+    return ctx.paths["runs"] / (train_command(step, ctx).run_name or step.name)
+
+
 def _train_done(step: Step, ctx: Context) -> bool:
     cmd = train_command(step, ctx)
-    run = ctx.paths["runs"] / (cmd.run_name or step.name)
-    cfg = _read_json(run / "final" / "config.json")
+    cfg = _read_json(_run_dir(step, ctx) / "final" / "config.json")
     if not cfg or cfg.get("stage") != cmd.stage or sorted(cfg.get("data", {}).get("tasks", ())) != sorted(ctx.tasks):
         return False
     b, train = budget(ctx.cmd.preset, cmd.stage), cfg.get("train", {})
@@ -182,9 +185,8 @@ def recorded_wall_s(step: Step, ctx: Context) -> float | None:
 
     if step.kind != "train":
         return None
-    cmd = train_command(step, ctx)
     try:
-        with open(ctx.paths["runs"] / (cmd.run_name or step.name) / "metrics.csv", newline="") as f:
+        with open(_run_dir(step, ctx) / "metrics.csv", newline="") as f:
             elapsed = [float(r["elapsed_s"]) for r in csv.DictReader(f) if r.get("elapsed_s")]
     except (OSError, KeyError, ValueError):
         return None
