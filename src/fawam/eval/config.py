@@ -76,16 +76,22 @@ class EvalCommand:
 
 def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
     """Everything an episode's outcome depends on besides its task and seed: the policy (or the
-    server) and the corrector (their specs and module ids), the conditions, the runtime and safety
+    server) and the corrector by their module ids, not by where they lie (a directory of
+    checkpoints and evaluations stays valid moved or copied), the conditions, the runtime and safety
     configs."""
     from fawam.runtime import SafetyConfig
 
-    config = {"policy": cmd.policy, "corrector": cmd.corrector, "checkpoint_ids": checkpoint_ids,
-              "perturbation": cmd.perturbation, "runtime": runtime_config(cmd, video=False).to_dict(),
-              "safety": SafetyConfig().to_dict()}
-    if cmd.remote:               # only then: the ids of in-process evaluations stay what they were
+    config = {"checkpoint_ids": checkpoint_ids, "perturbation": cmd.perturbation,
+              "runtime": runtime_config(cmd, video=False).to_dict(), "safety": SafetyConfig().to_dict()}
+    if cmd.remote:
         config["remote"] = cmd.remote
     return config
+
+
+def path_keyed_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
+    """The episode config as evaluations recorded it before it left the checkpoints' paths out:
+    such records, read where they were made, are taken over instead of rerun."""
+    return {"policy": cmd.policy, "corrector": cmd.corrector, **episode_config(cmd, checkpoint_ids)}
 
 
 def config_id(config: dict) -> str:

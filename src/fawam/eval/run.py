@@ -30,7 +30,7 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from fawam.eval.config import EvalCommand, config_id, episode_config
+from fawam.eval.config import EvalCommand, config_id, episode_config, path_keyed_config
 from fawam.files import to_jsonable, write_text_atomic
 from fawam.presets import EVAL_FIRST_SEED
 
@@ -80,11 +80,15 @@ def _differences(a, b, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} here, {b!r} asked"]
 
 
-def claim_out_dir(out: Path, config: dict) -> None:
-    """Write OUT/config.json, or check that the one there is this episode config."""
+def claim_out_dir(out: Path, config: dict, path_keyed: dict | None = None) -> None:
+    """Write OUT/config.json, or check that the one there is this episode config (or, written
+    before configs left paths out, `path_keyed`: then it is rewritten)."""
     path = out / CONFIG_FILE
     if path.is_file():
         have = json.loads(path.read_text())
+        if path_keyed is not None and have == to_jsonable(path_keyed):
+            write_text_atomic(path, json.dumps(to_jsonable(config), indent=1, sort_keys=True))
+            return
         diff = _differences(have, to_jsonable(config))
         if diff:
             raise ValueError(f"{out} holds an evaluation with another config ({'; '.join(diff[:5])}); "
@@ -94,13 +98,17 @@ def claim_out_dir(out: Path, config: dict) -> None:
     write_text_atomic(path, json.dumps(to_jsonable(config), indent=1, sort_keys=True))
 
 
-def read_record(path: Path, cid: str) -> dict | None:
+def read_record(path: Path, cid: str, path_keyed_cid: str | None = None) -> dict | None:
     """A finished episode's record, or None if it is not there (or half-written by a crash of the
-    file system: an unreadable record is rerun). A record of another config stops the run."""
+    file system: an unreadable record is rerun). A record of another config stops the run; one
+    stamped with the path-keyed id of this config is re-stamped with `cid` in place."""
     try:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+    if path_keyed_cid is not None and record.get("config_id") == path_keyed_cid:
+        record["config_id"] = cid
+        write_text_atomic(path, json.dumps(record, indent=1))
     if record.get("config_id") != cid:
         raise ValueError(f"{path} was made with config {record.get('config_id')}, this run is {cid}; "
                          "use another --out")
@@ -208,15 +216,15 @@ def run_eval(cmd: EvalCommand) -> dict:
 
     cmd.validate()
     ids = checkpoint_ids(cmd)
-    config = episode_config(cmd, ids)
-    cid = config_id(to_jsonable(config))
+    config, old = episode_config(cmd, ids), path_keyed_config(cmd, ids)
+    cid, old_cid = config_id(to_jsonable(config)), config_id(to_jsonable(old))
     out = cmd.out_dir
-    claim_out_dir(out, config)
+    claim_out_dir(out, config, old)
     prov = provenance()
     wanted = [(task, i) for task in cmd.task_list for i in range(cmd.trials)]
     records = {}
     for task, i in wanted:
-        r = read_record(episode_path(out, task, EVAL_FIRST_SEED + i), cid)
+        r = read_record(episode_path(out, task, EVAL_FIRST_SEED + i), cid, old_cid)
         if r is not None:
             records[task, i] = r
     todo = [key for key in wanted if key not in records]
