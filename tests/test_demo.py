@@ -20,7 +20,7 @@ def test_the_demo_trains_fawam_and_closes_the_loop_with_a_video(tmp_path, monkey
     f = s["fawam"]
     assert f["demonstrations"] == 10 and f["steps"] == {"ae": 2, "video": 2, "action": 2}
     info = json.loads((out / "fawam_eval" / "eval_info.json").read_text())
-    assert info["config"]["policy"] == str(out / "runs" / "action" / "final") and len(info["episodes"]) == 1
+    assert info["command"]["policy"] == str(out / "runs" / "action" / "final") and len(info["episodes"]) == 1
     assert info["episodes"][0]["seed"] >= 1_000_000 and info["episodes"][0]["chunks"]["applied"] >= 1
     assert f["video"] and Path(f["video"]).stat().st_size > 0    # views, measured vs predicted wrench, gate
     # a rerun finds every step finished: nothing is collected, trained or run again
