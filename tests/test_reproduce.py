@@ -258,6 +258,20 @@ def test_a_run_trained_outside_the_ledger_is_timed_by_its_metrics_over_resumed_s
     assert ledger.stages["ae"]["wall_s"] == 17.5 and "metrics.csv" in ledger.stages["ae"]["detail"]["note"]
 
 
+def test_a_step_rerun_on_finished_work_keeps_the_time_of_the_work(tmp_path):
+    _, plan = _plan(out=str(tmp_path / "r"), tasks=(TASK,))
+    ledger = Ledger(tmp_path / "stages.json")
+    ledger.done("eval_fawam", plan["eval_fawam"], 60.0, {"episodes": 2, "episodes_run": 2})
+    ledger.done("eval_fawam", plan["eval_fawam"], 0.1, {"episodes": 2, "episodes_run": 0})   # only re-stamped
+    assert ledger.stages["eval_fawam"]["wall_s"] == 60.0 and "no episode ran" in ledger.stages["eval_fawam"]["detail"]["note"]
+    ledger.done("eval_fawam", plan["eval_fawam"], 30.0, {"episodes": 3, "episodes_run": 1})   # one more trial
+    assert ledger.stages["eval_fawam"]["wall_s"] == 30.0
+    ledger.done("ae", plan["ae"], 5.0, {}, recorded_wall_s=17.5)      # resumed: its metrics.csv counts all segments
+    assert ledger.stages["ae"]["wall_s"] == 17.5 and "resumed" in ledger.stages["ae"]["detail"]["note"]
+    ledger.done("video", plan["video"], 20.0, {}, recorded_wall_s=17.5)   # one run: its own wall, cache included
+    assert ledger.stages["video"]["wall_s"] == 20.0
+
+
 def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(
         tmp_path, tiny_chunks_of_one_second, capsys):
     out = tmp_path / "r"

@@ -136,8 +136,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "FAILED", wall, error)
                 continue
             wall = time.perf_counter() - t0
-            ledger.record(step.name, status="done", wall_s=round(wall, 2), units=step.units, rate_key=step.rate_key,
-                          detail=detail)
+            ledger.done(step.name, step, wall, detail, recorded_wall_s(step, ctx))
             outcomes[step.name] = "done"
             progress.end(step, "done", wall)
     finally:

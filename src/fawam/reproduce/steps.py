@@ -252,11 +252,16 @@ def _eval_done(step: Step, ctx: Context) -> bool:
 
 
 def _eval(step: Step, ctx: Context) -> dict:
-    from fawam.eval.run import run_eval
+    from fawam.eval.run import episode_path, run_eval
+    from fawam.presets import EVAL_FIRST_SEED
 
-    info = run_eval(eval_command(step, ctx))
+    cmd = eval_command(step, ctx)
+    kept = sum(episode_path(cmd.out_dir, t, EVAL_FIRST_SEED + i).is_file()
+               for t in cmd.task_list for i in range(cmd.trials))
+    info = run_eval(cmd)
     o = info["overall"]
-    return {"successes": o["successes"], "episodes": o["episodes"], "config_id": info["config_id"]}
+    return {"successes": o["successes"], "episodes": o["episodes"], "config_id": info["config_id"],
+            "episodes_run": o["episodes"] - kept}
 
 
 # ---- the drawn rollout behind the wrench figure --------------------------------------------------
