@@ -14,6 +14,9 @@ from scipy.spatial.transform import Rotation
 # task in every run. `fawam.sim.TASKS` is keyed by these names.
 TASK_NAMES = ("erase_whiteboard", "peel_cucumber", "pivot_box", "wipe_vase")
 CAMERAS = ("wrist", "front", "top")
+# v1: a Franka FR3 arm holds the tool (the default); v0: a floating tool under an ideal impedance.
+SUITE_VERSIONS = ("v1", "v0")
+DEFAULT_SUITE_VERSION = "v1"
 
 # Physics rate chosen so that 120 Hz wrench samples and 30 Hz frames land on whole steps.
 PHYSICS_HZ = 480.0

@@ -7,13 +7,15 @@ from dataclasses import dataclass, field, fields
 
 from fawam.sim.robot import ImpedanceGains
 from fawam.sim.sensors import WrenchNoise
-from fawam.suite import CAMERAS, WRENCH_HZ
+from fawam.suite import CAMERAS, DEFAULT_SUITE_VERSION, SUITE_VERSIONS, WRENCH_HZ
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Settings shared by every task. Saved with every episode."""
 
+    # v1: the FR3 arm (fawam.sim.fr3), the default; v0: the floating tool (fawam.sim.robot).
+    suite_version: str = DEFAULT_SUITE_VERSION
     image_width: int = 128
     image_height: int = 96
     cameras: tuple[str, ...] = CAMERAS
@@ -30,6 +32,8 @@ class SimConfig:
     gains: ImpedanceGains = field(default_factory=ImpedanceGains)
 
     def validate(self) -> None:
+        if self.suite_version not in SUITE_VERSIONS:
+            raise ValueError(f"suite_version={self.suite_version!r}; valid: {SUITE_VERSIONS}")
         if not (16 <= self.image_width <= 256 and 16 <= self.image_height <= 192):
             raise ValueError(f"image size {self.image_width}x{self.image_height} outside 16x16..256x192")
         unknown = [c for c in self.cameras if c not in CAMERAS]
@@ -58,6 +62,8 @@ class SimConfig:
         if extra:
             raise ValueError(f"unknown SimConfig keys {sorted(extra)}; valid: {sorted(known)}")
         kw = dict(d)
+        # A config saved before the suite had versions describes the floating tool.
+        kw.setdefault("suite_version", "v0")
         if "noise" in kw:
             kw["noise"] = WrenchNoise(**kw["noise"])
         if "gains" in kw:

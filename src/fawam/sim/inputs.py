@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-RESET_OPTIONS = ("variation", "out_of_distribution")
+RESET_OPTIONS = ("variation", "out_of_distribution", "hidden")
 
 
 def real_array(value, what: str) -> np.ndarray:

@@ -56,7 +56,7 @@ class SimRobot:
         """Reset the task; the first sample is the tared free-air reading at t = 0."""
         _, info = self.env.reset(seed=seed, options=options)
         self.reset_info = info
-        self._target = self.env.data.ctrl[:6].astype(np.float64).copy()  # the reset pose is held
+        self._target = self.env.held_target()  # the reset pose is held
         self._tick = None
         self._period.clear()
         self._sample = WrenchSample(0.0, np.zeros(6), self.env.tare.offset.copy(), self.env.proprio().astype(np.float64))

@@ -185,6 +185,7 @@ class EraseWhiteboardExpert(Expert):
         self.seg, self.s = 0, 0.0
         self.phase = "approach"
         self.depth_m = -self.clearance_m  # negative: above the surface
+        self.approach_p = None   # the approach's planned eraser point, board frame
 
     def _surface(self):
         g = self.geo
@@ -208,8 +209,16 @@ class EraseWhiteboardExpert(Expert):
             self.depth_m = -self.clearance_m
             target_xy = self.path[0]
             cur = R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
-            if np.linalg.norm(cur[:2] - target_xy) < 0.005 and abs(cur[2] - self.clearance_m) < 0.01:
+            if self.approach_p is None:
+                self.approach_p = cur.copy()
+            # The planned point walks to above the lane's start at most 4 mm a step (12 cm/s); the
+            # eraser follows it. Arrived: the plan is there and the eraser within 1 cm of it (an
+            # arm's joint friction can hold it millimetres short).
+            goal = np.array([target_xy[0], target_xy[1], self.clearance_m])
+            self.approach_p += np.clip(goal - self.approach_p, -0.004, 0.004)
+            if np.linalg.norm(self.approach_p - goal) < 1e-9 and np.linalg.norm(cur - goal) < 0.01:
                 self.phase = "descend"
+            self.depth_m = -self.approach_p[2]
             p = target_xy
         elif self.phase == "descend":
             self.depth_m, touching = self.press.descend(self.depth_m, f_n, speed_m_s=0.03, touch_n=2.0)
@@ -227,9 +236,7 @@ class EraseWhiteboardExpert(Expert):
             L = max(np.linalg.norm(b - a), 1e-9)
             p = a + (b - a) * min(self.s / L, 1.0)
         if self.phase == "approach":
-            move = np.clip(p - (R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin))[:2], -0.004, 0.004)
-            cur = R.T @ (env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
-            p = cur[:2] + move
+            p = self.approach_p[:2]
         contact_point = origin + R @ np.array([p[0], p[1], 0.0])
         wrist = contact_point + normal * (TOOL_LEN_M - self.depth_m)
         theta = self.geo["inclination_rad"]

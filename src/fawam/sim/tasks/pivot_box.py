@@ -401,7 +401,10 @@ class PivotBoxExpert(Expert):
                 self.phase = "descend"
         elif self.phase == "descend":
             goal = np.array([self.start[0], self.y, self.start[1] + FINGER_DROP_M])
-            if self._move_to(goal, self.approach_speed_m_s) and np.linalg.norm(obs["proprio"][:3] - goal) < 0.003:
+            # Arrived: the target is there and the wrist has settled (an arm's joint friction can
+            # hold it a few millimetres short, so its distance is no test).
+            settled = np.linalg.norm(obs["proprio"][6:9]) < 0.005 and np.linalg.norm(obs["proprio"][:3] - goal) < 0.025
+            if self._move_to(goal, self.approach_speed_m_s) and settled:
                 self.phase = "push"
         elif self.phase in ("push", "pivot"):
             late = self.phase == "pivot" and self._box_theta(env) > self.drop_from_rad

@@ -172,7 +172,7 @@ class WipeVaseEnv(ContactTaskEnv):
         face = d.geom_xpos[self._sponge_geom] - d.geom_xmat[self._sponge_geom, 2::3] * SPONGE_HALF[2]
         q = R.T @ (face - center)  # sponge face centre, vase frame
         phi = np.arctan2(q[1], q[2])
-        v = R.T @ d.qvel[self._joint_dof[:3]]  # wrist velocity, vase frame
+        v = R.T @ self.tool_velocity()[:3]  # wrist velocity, vase frame
         radial = surface_normal_local(phi)
         if np.linalg.norm(v - (v @ radial) * radial) < self.min_speed_m_s:
             return
