@@ -1,10 +1,21 @@
-"""Contact matters: expert success with privileged geometry, with a noisy (camera-grade) geometry
-estimate and no force feedback, and with that estimate plus force feedback.
+"""Contact matters, measured: scripted policies with and without force feedback, suite v0 beside v1.
 
-Targets (issue 2): privileged >= 95%, noisy <= 50%, noisy_force >= 85%, per task, 50 seeded
-episodes over the full variation range.
+Two settings, on held-out seeds (first seed 3,100,000: apart from training, interventions and the
+1,000,000.. evaluation seeds), every task:
 
-    python benchmarks/bench_contact_gap.py --episodes 50
+  demo   the scripted experts at 30 Hz, as they demonstrate (fawam.sim.experts)
+  chunk  the same experts as 1 Hz open-loop chunk policies through the runtime and its safety
+         layer (`fawam eval --policy scripted:<mode>`), plus `anchored`: true geometry, no force
+         reading, its press re-anchored on the measured wrist pose once per chunk (the best a
+         vision + proprio delta policy can represent; fawam.policies.scripted)
+
+Modes: privileged (true geometry + force feedback), blind (true geometry, open-loop press depth),
+noisy (camera-grade geometry, no force), noisy_force (that geometry + force feedback), anchored.
+Targets on v1 (issue 19): chunk `anchored` <= 50 % averaged over the tasks; `privileged` and
+`noisy_force` >= 90 % per task as demonstrators. Chunk episodes are written under OUT/chunk and
+resume; the table and every episode outcome go to OUT/contact_gap.json.
+
+    python benchmarks/bench_contact_gap.py --episodes 20 --out outputs/contact_gap
 """
 
 from __future__ import annotations
@@ -13,39 +24,69 @@ import argparse
 import collections
 import json
 import time
+from pathlib import Path
 
-from fawam.sim import TASK_NAMES
+from fawam.eval.config import EvalCommand
+from fawam.eval.run import run_eval
+from fawam.eval.stats import wilson_interval
 from fawam.sim.rollout import expert_success_rate
+from fawam.suite import SUITE_VERSIONS, TASK_NAMES
 
-TARGETS = {"privileged": (">=", 0.95), "noisy": ("<=", 0.50), "noisy_force": (">=", 0.85)}
+DEMO_MODES = ("privileged", "noisy_force", "blind", "noisy")
+CHUNK_MODES = ("privileged", "noisy_force", "blind", "noisy", "anchored")
+FIRST_SEED = 3_100_000
+
+
+def cell(k: int, n: int) -> str:
+    lo, hi = wilson_interval(k, n)
+    return f"{k:2d}/{n} [{lo:.0%}, {hi:.0%}]"
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suites", nargs="+", default=list(SUITE_VERSIONS), choices=SUITE_VERSIONS)
     p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), choices=TASK_NAMES)
-    p.add_argument("--modes", nargs="+", default=list(TARGETS), choices=list(TARGETS))
-    p.add_argument("--episodes", type=int, default=50)
-    p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--json", help="write the per-episode records here")
+    p.add_argument("--demo-modes", nargs="*", default=list(DEMO_MODES), choices=DEMO_MODES)
+    p.add_argument("--chunk-modes", nargs="*", default=list(CHUNK_MODES), choices=CHUNK_MODES)
+    p.add_argument("--episodes", type=int, default=20, help="per task, mode and suite")
+    p.add_argument("--first-seed", type=int, default=FIRST_SEED)
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the chunk evaluations")
+    p.add_argument("--out", default="outputs/contact_gap")
     args = p.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    results, ok_all = {}, True
-    for task in args.tasks:
-        for mode in args.modes:
+    rows: dict[str, dict] = {}
+    for suite in args.suites:
+        for mode in args.demo_modes:
             t0 = time.perf_counter()
-            recs = expert_success_rate(task, mode, seeds)
-            rate = sum(r["success"] for r in recs) / len(recs)
-            op, target = TARGETS[mode]
-            ok = rate >= target if op == ">=" else rate <= target
-            ok_all &= ok
-            reasons = collections.Counter(r["failure_reason"] for r in recs if not r["success"])
-            print(f"{task:17s} {mode:12s} success {rate:6.1%} (target {op} {target:.0%}) "
-                  f"{'ok  ' if ok else 'MISS'} failures {dict(reasons)} [{time.perf_counter() - t0:.0f} s]", flush=True)
-            results[f"{task}/{mode}"] = recs
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"seeds": list(seeds), "results": results}, f, indent=1)
-    print("all targets met" if ok_all else "some targets missed")
+            per_task = {t: expert_success_rate(t, mode, seeds, suite_version=suite) for t in args.tasks}
+            rows[f"{suite}/demo/{mode}"] = {t: [{k: r[k] for k in ("seed", "success", "failure_reason")} for r in recs]
+                                            for t, recs in per_task.items()}
+            print(f"{suite} demo  {mode:12s} [{time.perf_counter() - t0:.0f} s]", flush=True)
+        for mode in args.chunk_modes:
+            t0 = time.perf_counter()
+            info = run_eval(EvalCommand(policy=f"scripted:{mode}", tasks=tuple(args.tasks), trials=args.episodes,
+                                        first_seed=args.first_seed, suite_version=suite, workers=args.workers,
+                                        out=str(out / "chunk" / suite / mode), progress=False))
+            rows[f"{suite}/chunk/{mode}"] = {t: [{"seed": e["seed"], "success": e["success"],
+                                                  "failure_reason": e["failure_reason"]}
+                                                 for e in info["episodes"] if e["task"] == t] for t in args.tasks}
+            print(f"{suite} chunk {mode:12s} [{time.perf_counter() - t0:.0f} s]", flush=True)
+
+    header = f"| suite | setting | mode | {' | '.join(args.tasks)} | mean over tasks | failures |"
+    lines = [header, "|" + "---|" * (header.count("|") - 1)]
+    for key, per_task in rows.items():
+        suite, setting, mode = key.split("/")
+        ks = {t: sum(r["success"] for r in recs) for t, recs in per_task.items()}
+        n = sum(len(recs) for recs in per_task.values())
+        reasons = collections.Counter(r["failure_reason"] for recs in per_task.values() for r in recs if not r["success"])
+        lines.append(f"| {suite} | {setting} | {mode} | " + " | ".join(cell(ks[t], len(per_task[t])) for t in args.tasks)
+                     + f" | {cell(sum(ks.values()), n)} | {dict(reasons)} |")
+    table = "\n".join(lines)
+    print(table)
+    (out / "contact_gap.json").write_text(json.dumps({"seeds": {"first": args.first_seed, "per_task": args.episodes},
+                                                      "rows": rows, "table": table}, indent=1))
 
 
 if __name__ == "__main__":

@@ -125,6 +125,7 @@ class Recorder:
             "final_progress": float(last.get("progress", np.nan)),
             "max_contact_force_n": float(np.max(wrench["contact_force_n"])) if len(wrench["t_s"]) else 0.0,
             "variation": dict(first.get("variation") or {}),
+            **({"hidden": dict(first["hidden"])} if first.get("hidden") else {}),
             "perturbation": dict(first["perturbation"]) if first.get("perturbation") else None,
             "num_frames": int(len(frames["t_s"])),
             "num_wrench": int(len(wrench["t_s"])),

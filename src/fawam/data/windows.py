@@ -130,6 +130,7 @@ class EpisodeRef:
     success: bool
     num_frames: int
     instruction: str
+    suite_version: str | None = None   # the simulated suite's version; None: not simulated (imported)
 
 
 def select_episodes(root, split: str, config: WindowConfig, tasks=None,
@@ -163,10 +164,25 @@ def select_episodes(root, split: str, config: WindowConfig, tasks=None,
             continue
         per_task[task] = per_task.get(task, 0) + 1
         out.append(EpisodeRef(p, task, _seed(meta), bool(meta.get("success", False)), int(meta["num_frames"]),
-                              str(meta.get("instruction", task.replace("_", " ")))))
+                              str(meta.get("instruction", task.replace("_", " "))), episode_suite_version(meta)))
     if skipped is not None:
         skipped += store.skipped
     return out
+
+
+def episode_suite_version(meta: dict) -> str | None:
+    """The suite version an episode was simulated in (its sim_config's; one recorded before the
+    suite had versions was v0); None for an episode not simulated here (a LeRobot import)."""
+    sim = meta.get("sim_config")
+    return None if not isinstance(sim, dict) else str(sim.get("suite_version", "v0"))
+
+
+def suite_version_of(refs: list[EpisodeRef]) -> str | None:
+    """The one suite version of a training set's episodes; mixing versions is refused."""
+    versions = sorted({r.suite_version for r in refs}, key=str)
+    if len(versions) > 1:
+        raise ValueError(f"the episodes mix suite versions {versions}: train on one version's store")
+    return versions[0] if versions else None
 
 
 def _seed(meta: dict) -> int:

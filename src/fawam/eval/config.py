@@ -9,10 +9,11 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fawam.suite import TASK_NAMES, WRENCH_HZ
+from fawam.presets import EVAL_FIRST_SEED
+from fawam.suite import DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES, WRENCH_HZ
 
 # Fields that change which episodes run or how, never what one episode computes.
-RESUMABLE_FIELDS = ("tasks", "trials", "workers", "videos", "out", "progress")
+RESUMABLE_FIELDS = ("tasks", "trials", "first_seed", "workers", "videos", "out", "progress")
 
 
 def _help(text: str, **more) -> dict:
@@ -33,7 +34,14 @@ class EvalCommand:
         "(a reported variant)"))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
         "evaluate these tasks only (default: all four)", choices=TASK_NAMES))
-    trials: int = field(default=20, metadata=_help("episodes per task, on seeds EVAL_FIRST_SEED + 0 .. trials - 1"))
+    trials: int = field(default=20, metadata=_help("episodes per task, on seeds first_seed + 0 .. trials - 1"))
+    first_seed: int = field(default=EVAL_FIRST_SEED, metadata=_help(
+        f"env seed of trial 0 (default {EVAL_FIRST_SEED:,}; training and intervention seeds lie below it)"))
+    suite_version: str | None = field(default=None, metadata=_help(
+        "the suite to evaluate on: v1 (the FR3 arm) or v0 (the floating tool); default: the one the policy "
+        f"was trained on ({DEFAULT_SUITE_VERSION} for a scripted or served policy)", choices=SUITE_VERSIONS))
+    other_suite: bool = field(default=False, metadata=_help(
+        "allow evaluating a checkpoint on another suite version than the one it was trained on"))
     perturbation: bool = field(default=False, metadata=_help("apply each task's mid-episode perturbation"))
     tau: float = field(default=0.8, metadata=_help("gate threshold: the residual applies iff gate > tau"))
     latency_aware: bool = field(default=False, metadata=_help(
@@ -63,6 +71,10 @@ class EvalCommand:
                              "(ws://host:port of a policy server), one of them")
         if self.remote and not self.remote.startswith(("ws://", "wss://")):
             raise ValueError(f"--remote must be ws://host:port or wss://host:port, got {self.remote!r}")
+        if self.suite_version is not None and self.suite_version not in SUITE_VERSIONS:
+            raise ValueError(f"--suite-version {self.suite_version!r}: valid {SUITE_VERSIONS}")
+        if self.first_seed < 0:
+            raise ValueError(f"--first-seed must be >= 0, got {self.first_seed}")
         if self.trials < 1 or self.workers < 1 or self.videos < 0:
             raise ValueError(f"need trials >= 1, workers >= 1, videos >= 0; got {self.trials}, {self.workers}, "
                              f"{self.videos}")
@@ -81,11 +93,27 @@ def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
     configs."""
     from fawam.runtime import SafetyConfig
 
-    config = {"checkpoint_ids": checkpoint_ids, "perturbation": cmd.perturbation,
+    config = {"checkpoint_ids": checkpoint_ids, "suite_version": cmd.suite_version, "perturbation": cmd.perturbation,
               "runtime": runtime_config(cmd, video=False).to_dict(), "safety": SafetyConfig().to_dict()}
     if cmd.remote:
         config["remote"] = cmd.remote
     return config
+
+
+def with_suite_version(cmd: EvalCommand) -> EvalCommand:
+    """`cmd` with its suite version decided: the one asked for, else the policy's training suite
+    (a checkpoint trained before the suite had versions: v0), else the default. A checkpoint is
+    evaluated on another suite than its training one only with `other_suite`."""
+    import dataclasses
+
+    from fawam.policies.load import policy_suite_version
+
+    trained = None if cmd.remote else policy_suite_version(cmd.policy)
+    version = cmd.suite_version or trained or DEFAULT_SUITE_VERSION
+    if trained is not None and version != trained and not cmd.other_suite:
+        raise ValueError(f"the policy {cmd.policy} was trained on suite {trained}; evaluating it on {version} "
+                         "needs --other-suite")
+    return dataclasses.replace(cmd, suite_version=version)
 
 
 def path_keyed_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:

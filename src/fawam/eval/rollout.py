@@ -88,7 +88,7 @@ def _stat(values, fn) -> float | None:
 
 
 def episode_record(task: str, seed: int, summary: dict, robot: MeasuredRobot, variation: dict,
-                   perturbation: dict | None, wall_s: float) -> dict:
+                   perturbation: dict | None, wall_s: float, hidden: dict | None = None) -> dict:
     """The per-episode fields of eval_info.json, from the loop's summary and the robot's truth."""
     status = summary["status"]
     force = np.asarray(robot.contact_force_n, dtype=np.float64)   # [ticks] true contact normal force
@@ -96,6 +96,7 @@ def episode_record(task: str, seed: int, summary: dict, robot: MeasuredRobot, va
     inf = summary["chunks"]["inference_s"]
     return {
         "task": task, "seed": int(seed), "variation": variation, "perturbation": perturbation,
+        **({"hidden": hidden} if hidden else {}),
         "success": bool(status["success"]), "failure_reason": status.get("failure_reason"),
         "time_to_success_s": float(status["t_s"]) if status["success"] else None,
         "duration_s": float(status["t_s"]), "progress": float(status["progress"]),
@@ -127,6 +128,8 @@ class TaskRunner:
         else:
             size = policy_image_size(cmd.policy)
         kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
+        if getattr(cmd, "suite_version", None):
+            kw["suite_version"] = cmd.suite_version
         self.task, self.cmd = task, cmd
         self.env = make_env(task, render=render or size is not None, perturbation=cmd.perturbation, **kw)
         self.robot = MeasuredRobot(SimRobot(self.env))
@@ -152,7 +155,8 @@ class TaskRunner:
             rollout = loop.run(seed=seed)
         env = self.env.unwrapped
         record = episode_record(self.task, seed, rollout.summary, self.robot, dict(env.variation),
-                                dict(env.perturbation) if self.cmd.perturbation else None, time.perf_counter() - t0)
+                                dict(env.perturbation) if self.cmd.perturbation else None, time.perf_counter() - t0,
+                                hidden=dict(env.hidden))
         if not draw:
             return record, None
         gates = [(e["t_sim_s"], e["gate"]) for e in rollout.events if e["event"] == "corrector"]

@@ -4,7 +4,7 @@
     fawam eval --policy scripted:privileged --trials 5 --workers 2 --out /tmp/eval_priv
     fawam eval --remote ws://127.0.0.1:8000 --trials 5 --out /tmp/eval_remote     # a `fawam serve`
 
-Trial i of a task runs on env seed EVAL_FIRST_SEED + i (>= 1,000,000: disjoint from the
+Trial i of a task runs on env seed first_seed + i (EVAL_FIRST_SEED = 1,000,000 by default: disjoint from the
 demonstrations' 0.. and the interventions' 500,000..). Each finished episode's record is written
 atomically to OUT/episodes/<task>/<seed>.json, so a killed evaluation keeps every finished episode
 and the same command resumes it; the first run writes OUT/config.json (the episode config:
@@ -30,9 +30,8 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from fawam.eval.config import EvalCommand, config_id, episode_config, path_keyed_config
+from fawam.eval.config import EvalCommand, config_id, episode_config, path_keyed_config, with_suite_version
 from fawam.files import to_jsonable, write_text_atomic
-from fawam.presets import EVAL_FIRST_SEED
 
 CONFIG_FILE = "config.json"
 INFO_FILE = "eval_info.json"
@@ -127,7 +126,7 @@ class EpisodeRunner:
     def run(self, task: str, trial: int) -> dict:
         from fawam.eval.rollout import TaskRunner
 
-        seed = EVAL_FIRST_SEED + trial
+        seed = self.cmd.first_seed + trial
         draw = trial < self.cmd.videos
         key = (task, draw)
         if key not in self.runners:
@@ -215,6 +214,7 @@ def run_eval(cmd: EvalCommand) -> dict:
     from fawam.eval.stats import success_table
 
     cmd.validate()
+    cmd = with_suite_version(cmd)
     ids = checkpoint_ids(cmd)
     config, old = episode_config(cmd, ids), path_keyed_config(cmd, ids)
     cid, old_cid = config_id(to_jsonable(config)), config_id(to_jsonable(old))
@@ -224,7 +224,7 @@ def run_eval(cmd: EvalCommand) -> dict:
     wanted = [(task, i) for task in cmd.task_list for i in range(cmd.trials)]
     records = {}
     for task, i in wanted:
-        r = read_record(episode_path(out, task, EVAL_FIRST_SEED + i), cid, old_cid)
+        r = read_record(episode_path(out, task, cmd.first_seed + i), cid, old_cid)
         if r is not None:
             records[task, i] = r
     todo = [key for key in wanted if key not in records]
@@ -244,7 +244,7 @@ def run_eval(cmd: EvalCommand) -> dict:
     episodes = [records[key] for key in wanted]
     per_task, overall = success_table(episodes, cmd.task_list)
     info = {"command": dataclasses.asdict(cmd), "config": config, "config_id": cid, "checkpoint_ids": ids,
-            "seeds": {"first": EVAL_FIRST_SEED, "per_task": cmd.trials}, "provenance": prov,
+            "seeds": {"first": cmd.first_seed, "per_task": cmd.trials}, "provenance": prov,
             "tasks": per_task, "overall": overall, "episodes": episodes}
     info = to_jsonable(info, nonfinite_as_null=True)
     write_text_atomic(out / INFO_FILE, json.dumps(info, indent=1))

@@ -22,12 +22,12 @@ _CHECKPOINTS: dict = {}   # one policy per checkpoint and process: loading it co
 def parse_policy_spec(spec: str) -> tuple[str, str]:
     """'scripted:noisy' -> ('scripted', 'noisy'); anything else is a checkpoint path -> ('checkpoint', path)."""
     if spec.startswith(SCRIPTED_PREFIX + ":") or spec == SCRIPTED_PREFIX:
-        from fawam.sim.experts import EXPERT_MODES
+        from fawam.policies.scripted import SCRIPTED_MODES
 
         mode = spec.split(":", 1)[1] if ":" in spec else "noisy"
-        if mode not in EXPERT_MODES:
+        if mode not in SCRIPTED_MODES:
             raise ValueError(f"policy {spec!r}: unknown scripted mode {mode!r}; valid: "
-                             f"{[f'{SCRIPTED_PREFIX}:{m}' for m in EXPERT_MODES]}")
+                             f"{[f'{SCRIPTED_PREFIX}:{m}' for m in SCRIPTED_MODES]}")
         return SCRIPTED_PREFIX, mode
     return "checkpoint", spec
 
@@ -71,3 +71,15 @@ def policy_chunk_len(spec: str) -> int:
     from fawam.policies.checkpoint import read_config
 
     return int(read_config(arg)["windows"]["chunk_len"])
+
+
+def policy_suite_version(spec: str) -> str | None:
+    """The suite version a checkpoint policy was trained on (one trained before the suite had
+    versions: v0); None for a scripted policy or one trained on data not simulated here."""
+    kind, arg = parse_policy_spec(spec)
+    if kind == SCRIPTED_PREFIX:
+        return None
+    from fawam.policies.checkpoint import read_config
+
+    data = read_config(arg).get("data") or {}
+    return data["suite_version"] if "suite_version" in data else "v0"

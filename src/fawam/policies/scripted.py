@@ -14,6 +14,13 @@ chunk's horizon. In `noisy` mode (the default) the expert plans from a camera-gr
 estimate (about 5 mm, 3 degrees off) and presses the open-loop depth F_des / K, so contact is
 often abnormal (too light, lost, too hard, jammed): what the intervention operator must fix.
 
+Modes are the experts' (fawam.sim.experts.EXPERT_MODES) and `anchored`: the `blind` expert (true
+geometry, no force reading) that once per chunk re-anchors its press on the measured wrist pose:
+every contact action of the chunk is shifted along the surface normal so that the first one is the
+measured pose plus the nominal in-contact delta F_des / K (K the wrist impedance). That is the best
+a vision + proprio delta policy can represent; under an ideal impedance (suite v0) it presses with
+exactly F_des, so it measures whether a suite needs force sensing at all.
+
 The predicted wrench is the force the plan expects: the expert's force target along its
 *estimated* surface normal, scaled by how far its planned press depth has got, rotated into the
 sensor frame of the planned pose (environment on tool, tared and filtered as obs["wrench"]);
@@ -25,9 +32,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import rotation_matrix
 
 SCRIPTED_PREFIX = "scripted"
+ANCHORED = "anchored"
+SCRIPTED_MODES = (*EXPERT_MODES, ANCHORED)
 
 
 class _PlannedTool:
@@ -69,8 +79,9 @@ class ScriptedChunkPolicy:
             raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
         self.env = env.unwrapped
         self.mode, self.seed, self.chunk_len = mode, seed, int(chunk_len)
+        self._expert_mode = "blind" if mode == ANCHORED else mode
         self._tool = _PlannedTool(self.env)
-        self.expert = make_expert(self.env.task_name, self._tool, mode=mode, seed=seed)
+        self.expert = make_expert(self.env.task_name, self._tool, mode=self._expert_mode, seed=seed)
         self._started = False
 
     @property
@@ -83,7 +94,7 @@ class ScriptedChunkPolicy:
             from fawam.sim import make_expert
 
             self.seed = seed
-            self.expert = make_expert(self.env.task_name, self._tool, mode=self.mode, seed=seed)
+            self.expert = make_expert(self.env.task_name, self._tool, mode=self._expert_mode, seed=seed)
         self._started = False
 
     def predict_chunk(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -100,11 +111,13 @@ class ScriptedChunkPolicy:
         actions, wrenches = np.zeros((T, 6)), np.zeros((T, 6))   # [T, 6] each
         o = {"proprio": proprio.astype(np.float32), "wrench": wrench.astype(np.float32),
              "instruction": obs.get("instruction", "")}
+        forces = np.zeros((T, 3))                                 # [T, 3] planned force, world
         for k in range(T):
             a = np.asarray(self.expert.act(o), dtype=np.float64)
             actions[k] = a
+            forces[k] = self.expert.planned_force_world()
             R = rotation_matrix(a[3:])
-            wrenches[k, :3] = R.T @ self.expert.planned_force_world()   # sensor frame of the planned pose
+            wrenches[k, :3] = R.T @ forces[k]   # sensor frame of the planned pose
             # The plan's next observation: the tool at this target, the expected wrench.
             tool.velocity = np.concatenate([(a[:3] - tool.pose[:3]) / dt, (a[3:] - tool.pose[3:]) / dt])
             tool.pose = a.copy()
@@ -112,5 +125,21 @@ class ScriptedChunkPolicy:
             hist[-1] = wrenches[k]
             o = {"proprio": np.concatenate([tool.pose, tool.velocity]).astype(np.float32),
                  "wrench": hist.astype(np.float32), "instruction": o["instruction"]}
+        if self.mode == ANCHORED:
+            self._anchor(actions, forces, proprio[:3])
         return actions, wrenches
+
+    def _anchor(self, actions: np.ndarray, forces: np.ndarray, wrist_m: np.ndarray) -> None:
+        """Shift the chunk's contact actions along the first contact action's surface normal so
+        that it presses F_des / K past the measured wrist position (in place)."""
+        contact = np.linalg.norm(forces, axis=1) > 1e-6
+        if not contact.any():
+            return
+        k = int(np.argmax(contact))
+        f = forces[k]
+        force_des_n = float(np.linalg.norm(forces[contact], axis=1).max())
+        normal = f / np.linalg.norm(f)                    # out of the surface, into the tool
+        delta_m = force_des_n / self.env.config.gains.kp_trans_n_per_m
+        shift = (wrist_m @ normal - delta_m) - actions[k, :3] @ normal
+        actions[contact, :3] += shift * normal
 

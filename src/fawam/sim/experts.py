@@ -8,6 +8,8 @@ modes make the contact gap measurable (issue: "contact matters"):
   noisy        geometry with the error a 128x96 image leaves (about 5 mm and 3 degrees),
                force feedback off: the press depth is the open-loop F_des / K
   noisy_force  the same noisy geometry, force feedback restored
+  blind        true geometry, force feedback off: the open-loop press depth F_des / K on the true
+               surface (what a policy that knows the scene exactly but not the force would do)
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from fawam.suite import CONTROL_HZ, rotation_matrix
 
-EXPERT_MODES = ("privileged", "noisy", "noisy_force")
+EXPERT_MODES = ("privileged", "noisy", "noisy_force", "blind")
 
 
 @dataclass(frozen=True)

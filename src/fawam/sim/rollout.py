@@ -54,9 +54,11 @@ def run_expert_episode(env, expert, seed: int, on_step: Callable[..., None] | No
             return info
 
 
-def expert_success_rate(task: str, mode: str, seeds, render: bool = False, perturbation: bool = False) -> list[dict]:
-    """Per-episode outcome records of the `mode` expert on `task` over `seeds`."""
-    env = make_env(task, render=render, perturbation=perturbation)
+def expert_success_rate(task: str, mode: str, seeds, render: bool = False, perturbation: bool = False,
+                        **env_overrides) -> list[dict]:
+    """Per-episode outcome records of the `mode` expert on `task` over `seeds` (`env_overrides`:
+    SimConfig fields, e.g. suite_version="v0")."""
+    env = make_env(task, render=render, perturbation=perturbation, **env_overrides)
     out = []
     for seed in seeds:
         expert = make_expert(task, env, mode=mode, seed=expert_seed(seed))

@@ -30,7 +30,7 @@ import torch.nn as nn
 
 from fawam.data.latents import LatentCache
 from fawam.data.normalize import Normalizer
-from fawam.data.windows import EpisodeRef, WindowConfig, select_episodes
+from fawam.data.windows import EpisodeRef, WindowConfig, select_episodes, suite_version_of
 from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import (load_modules, read_config, read_normalizer, require_same_config,
                                        weights_id)
@@ -192,7 +192,7 @@ def _data_info(opts, train: list[EpisodeRef], held: list[EpisodeRef], skipped: l
     seeds = lambda refs: {t: sorted(r.seed for r in refs if r.task == t) for t in sorted({r.task for r in refs})}  # noqa: E731
     return {"root": str(opts.data), "tasks": sorted({r.task for r in train}), "train_episodes": len(train),
             "heldout_episodes": len(held), "train_seeds": seeds(train), "heldout_seeds": seeds(held),
-            "skipped_damaged": skipped_damaged(skipped)}
+            "skipped_damaged": skipped_damaged(skipped), "suite_version": suite_version_of(train + held)}
 
 
 def _instructions(refs: list[EpisodeRef]) -> dict:
