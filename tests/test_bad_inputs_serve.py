@@ -16,7 +16,7 @@ from websockets.sync.client import connect
 from fawam.runtime import ConstantPolicy
 from fawam.runtime.protocol import ProtocolError, packb, unpackb
 from fawam.runtime.remote import RemotePolicy, RemotePolicyError
-from fawam.serving.server import ObservationSpec
+from fawam.serving.server import ObservationSpec, check_observation
 
 SPEC = ObservationSpec(cameras=("wrist",), image_hw=(4, 5), wrench_window=60)
 
@@ -78,6 +78,7 @@ BAD = {
     "a missing camera": (good_obs(images={"front": np.zeros((4, 5, 3), np.uint8)}), "missing camera(s) ['wrist']"),
     "a wrench of the wrong shape": (good_obs(wrench=np.zeros((59, 6), np.float32)), "shape [59, 6], expected [60, 6]"),
     "an int wrench": (good_obs(wrench=np.zeros((60, 6), np.int64)), "float32 or float64, got int64"),
+    "a float16 wrench": (good_obs(wrench=np.zeros((60, 6), np.float16)), "float32 or float64, got float16"),
     "a list wrench": (good_obs(wrench=[[0.0] * 6] * 60), "must be a numpy array"),
     "a float image": (good_obs(images={"wrist": np.zeros((4, 5, 3), np.float32)}), "must be uint8 [4, 5, 3]"),
     "a NaN proprio": (good_obs(proprio=np.full(12, np.nan, np.float32)), "obs['proprio'] contains NaN"),
@@ -101,6 +102,14 @@ def test_each_bad_message_gets_an_error_naming_it_and_the_connection_goes_on(ser
             reply = ask(ws, message)
             assert set(reply) == {"error", "request_id"} and says in reply["error"], (name, reply)
             assert np.array_equal(ask(ws, good_obs())["actions"][0], np.arange(6.0)), name   # same connection
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.longdouble])
+def test_a_wrench_is_float32_or_float64_as_the_error_says(dtype):
+    for ok in (np.float32, np.float64):
+        assert check_observation(good_obs(wrench=np.zeros((60, 6), ok)), SPEC)["wrench"].dtype == ok
+    with pytest.raises(ValueError, match=f"obs\\['wrench'\\] must be float32 or float64, got {np.dtype(dtype)}"):
+        check_observation(good_obs(wrench=np.zeros((60, 6), dtype)), SPEC)
 
 
 def test_a_request_id_is_echoed_with_the_error_too(server):

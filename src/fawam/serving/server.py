@@ -59,7 +59,7 @@ class ObservationSpec:
 def _float_array(value, name: str, shape: tuple) -> np.ndarray:
     if not isinstance(value, np.ndarray):
         raise ValueError(f"obs[{name!r}] must be a numpy array {list(shape)}, got {type(value).__name__}")
-    if value.dtype.kind != "f":
+    if value.dtype.kind != "f" or value.dtype.itemsize not in (4, 8):    # float16 resolves 0.03 N at 35 N
         raise ValueError(f"obs[{name!r}] must be float32 or float64, got {value.dtype}")
     if value.shape != shape:
         raise ValueError(f"obs[{name!r}] has shape {list(value.shape)}, expected {list(shape)}")
