@@ -13,6 +13,7 @@ from test_serve import StepPolicy, serve
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
+from fawam.cli import main
 from fawam.runtime import ConstantPolicy
 from fawam.runtime.protocol import ProtocolError, packb, unpackb
 from fawam.runtime.remote import RemotePolicy, RemotePolicyError
@@ -193,3 +194,14 @@ def test_a_client_gone_mid_request_and_50_dropped_connections_leave_the_server_s
         assert slow.connections == 0
     finally:
         slow.stop()
+
+
+def test_serving_on_a_port_in_use_is_one_line_naming_it_and_rc_2(capsys):
+    with socket.socket() as taken:                       # a port of our own, on loopback only
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["serve", "--policy", "scripted:noisy", "--host", "127.0.0.1", "--port", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fawam serve: error: ") and err.count("\n") == 1, err
+    assert f"127.0.0.1:{port} is already in use" in err and "--port 0" in err

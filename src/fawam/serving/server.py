@@ -22,6 +22,7 @@ server_timing.infer_ms is the policy call alone, from its start on an inference 
 from __future__ import annotations
 
 import asyncio
+import errno
 import hmac
 import inspect
 import logging
@@ -54,6 +55,17 @@ class ObservationSpec:
     image_hw: tuple[int, int] | None = None
     wrench_window: int = 60
     proprio_dim: int = 12
+
+
+class AddressUnavailableError(ValueError):
+    """The host:port to serve on cannot be bound (in use, not this machine's, unknown)."""
+
+
+def _bind_error(host: str, port: int, e: OSError) -> AddressUnavailableError:
+    if e.errno == errno.EADDRINUSE:
+        return AddressUnavailableError(f"{host}:{port} is already in use (another server?); give another --port, "
+                                       "or --port 0 for any free one")
+    return AddressUnavailableError(f"cannot listen on {host}:{port}: {e.strerror or e}")
 
 
 def _float_array(value, name: str, shape: tuple) -> np.ndarray:
@@ -175,8 +187,12 @@ class PolicyServer:
         self._loop, self._stop = asyncio.get_running_loop(), asyncio.get_running_loop().create_future()
         with ThreadPoolExecutor(self.workers, thread_name_prefix="fawam-infer") as pool:
             self._pool = pool
-            async with serve(self._handle, self.host, self.port, process_request=self._process_request,
-                             max_size=self.max_message_bytes, compression=None) as server:
+            try:
+                server = await serve(self._handle, self.host, self.port, process_request=self._process_request,
+                                     max_size=self.max_message_bytes, compression=None)
+            except OSError as e:
+                raise _bind_error(self.host, self.port, e) from None
+            async with server:
                 self.port = server.sockets[0].getsockname()[1]
                 log.info("serving %s on %s (health: http://%s:%d%s)", self.metadata.get("policy"), self.url,
                          self.host, self.port, HEALTH_PATH)
