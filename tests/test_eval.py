@@ -219,3 +219,20 @@ def test_cli_eval_prints_the_table_and_names_a_missing_policy(tmp_path, capsys):
     assert "peel_cucumber" in out and "1/1" in out and "overall" in out
     assert main(["eval", "--tasks", "peel_cucumber", "--out", str(tmp_path / "x")]) == 2
     assert "--policy" in capsys.readouterr().err
+
+
+def _refusal(argv, capsys) -> str:
+    """The one line a command refusing with rc 2 writes, after its 'fawam <command>: error: '."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err.split(": error: ", 1)[1].strip()
+
+
+def test_eval_and_serve_name_a_missing_checkpoint_alike(tmp_path, capsys):
+    missing = str(tmp_path / "no" / "such" / "path")
+    said = _refusal(["eval", "--policy", missing, "--tasks", "peel_cucumber", "--out", str(tmp_path / "out")], capsys)
+    assert said == _refusal(["serve", "--policy", missing, "--port", "0"], capsys)
+    assert said == f"policy checkpoint {missing} does not exist (or give scripted:<mode>)"
+    assert not (tmp_path / "out").exists()
+

@@ -230,19 +230,14 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
     `episodes` under nominal conditions (all perturbed with `perturbation`), the
     `perturbed_episodes` after them under the task's mid-episode perturbation. `images` defaults
     to what the policy needs (a checkpoint reads them, a scripted policy not)."""
-    from pathlib import Path
-
     from fawam.data.store import provenance
     from fawam.policies.load import parse_policy_spec, policy_image_size
     from fawam.sim import TASKS
 
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; valid: {list(TASKS)}")
-    kind, arg = parse_policy_spec(policy)
-    if kind == "checkpoint":
-        if not Path(arg).is_dir():
-            raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
-        image_width, image_height = policy_image_size(policy)
+    if parse_policy_spec(policy)[0] == "checkpoint":
+        image_width, image_height = policy_image_size(policy)       # or the error of a missing checkpoint
         if images is False:
             raise ValueError("a checkpoint policy reads images: collection with it renders them")
         images = True

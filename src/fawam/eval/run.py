@@ -42,12 +42,12 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
     """The module ids (config.json "modules") of the policy and corrector checkpoints;
     'scripted:<mode>' for a scripted policy, the server's model_id for a remote one, None for no
     corrector."""
-    from fawam.policies.load import parse_policy_spec
+    from fawam.policies.load import existing_checkpoint, parse_policy_spec
 
-    def ids(directory: str) -> dict:
+    def ids(directory: str, what: str = "policy") -> dict:
         from fawam.policies.checkpoint import read_config
 
-        return read_config(directory)["modules"]
+        return read_config(existing_checkpoint(directory, what))["modules"]
 
     if cmd.remote:
         from fawam.runtime.remote import RemotePolicy
@@ -56,12 +56,8 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
             policy = remote.metadata.get("model_id")
     else:
         kind, arg = parse_policy_spec(cmd.policy)
-        if kind == "checkpoint" and not Path(arg).is_dir():
-            raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
         policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
-    if cmd.corrector and not Path(cmd.corrector).is_dir():
-        raise FileNotFoundError(f"corrector checkpoint {cmd.corrector} does not exist")
-    return {"policy": policy, "corrector": ids(cmd.corrector) if cmd.corrector else None}
+    return {"policy": policy, "corrector": ids(cmd.corrector, "corrector") if cmd.corrector else None}
 
 
 def episode_path(out: Path, task: str, seed: int) -> Path:

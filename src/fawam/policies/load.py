@@ -32,6 +32,15 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
     return "checkpoint", spec
 
 
+def existing_checkpoint(path: str, what: str = "policy") -> str:
+    """`path`, or the one error every command gives for a checkpoint that is not there (a path that
+    is there but holds no checkpoint is read_config's to name)."""
+    if not Path(path).exists():
+        hint = " (or give scripted:<mode>)" if what == "policy" else ""
+        raise FileNotFoundError(f"{what} checkpoint {path} does not exist{hint}")
+    return path
+
+
 def load_policy(spec: str, env):
     """The chunk policy named by `spec`, for episodes of `env` (a scripted policy reads its plan)."""
     kind, arg = parse_policy_spec(spec)
@@ -39,9 +48,7 @@ def load_policy(spec: str, env):
         from fawam.policies.scripted import ScriptedChunkPolicy
 
         return ScriptedChunkPolicy(env, mode=arg)
-    if not Path(arg).is_dir():
-        raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
-    if arg not in _CHECKPOINTS:
+    if existing_checkpoint(arg) not in _CHECKPOINTS:
         from fawam.policies.checkpoint import read_config
 
         if read_config(arg).get("stage") == "vla":
@@ -59,7 +66,7 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
         return None
     from fawam.policies.checkpoint import read_config
 
-    h, w = read_config(arg)["model"]["image_hw"]
+    h, w = read_config(existing_checkpoint(arg))["model"]["image_hw"]
     return int(w), int(h)
 
 
@@ -70,4 +77,4 @@ def policy_chunk_len(spec: str) -> int:
         return 30
     from fawam.policies.checkpoint import read_config
 
-    return int(read_config(arg)["windows"]["chunk_len"])
+    return int(read_config(existing_checkpoint(arg))["windows"]["chunk_len"])
