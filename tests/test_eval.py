@@ -236,3 +236,26 @@ def test_eval_and_serve_name_a_missing_checkpoint_alike(tmp_path, capsys):
     assert said == f"policy checkpoint {missing} does not exist (or give scripted:<mode>)"
     assert not (tmp_path / "out").exists()
 
+
+def _flip_a_tensor_byte(path):
+    data = bytearray(path.read_bytes())
+    data[-8] ^= 0xFF                                        # the last tensor's bytes, same size
+    path.write_bytes(bytes(data))
+
+
+def _flip_a_header_byte(path):
+    data = bytearray(path.read_bytes())
+    data[10] ^= 0xFF                                        # the JSON header after its 8-byte length
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("flip", [_flip_a_tensor_byte, _flip_a_header_byte])
+def test_eval_refuses_a_damaged_checkpoint_like_serve_before_writing_anything(tmp_path, capsys, flip):
+    path = save_policy(make_policy(), tmp_path / "ckpt")
+    flip(path / "model.safetensors")
+    out = tmp_path / "out"
+    said = _refusal(["eval", "--policy", str(path), "--tasks", "erase_whiteboard", "--trials", "1",
+                     "--out", str(out), "--no-progress"], capsys)
+    assert said == _refusal(["serve", "--policy", str(path), "--port", "0"], capsys)
+    assert "model.safetensors" in said and "damaged" in said
+    assert not out.exists()                                 # no config.json, no episode started

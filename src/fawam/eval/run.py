@@ -60,6 +60,22 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
     return {"policy": policy, "corrector": ids(cmd.corrector, "corrector") if cmd.corrector else None}
 
 
+def load_checkpoints(cmd: EvalCommand) -> None:
+    """Load the policy and corrector checkpoints here, before any output, as `fawam serve` loads its
+    policy: a missing, mismatched or damaged one is one error, not one in every episode. The
+    policy stays loaded for the episodes of this process."""
+    from fawam.policies.load import existing_checkpoint, load_checkpoint, parse_policy_spec
+
+    if cmd.policy:
+        kind, arg = parse_policy_spec(cmd.policy)
+        if kind == "checkpoint":
+            load_checkpoint(arg)
+    if cmd.corrector:
+        from fawam.policies.residual_corrector import LearnedCorrector
+
+        LearnedCorrector.from_pretrained(existing_checkpoint(cmd.corrector, "corrector"))
+
+
 def episode_path(out: Path, task: str, seed: int) -> Path:
     return out / "episodes" / task / f"{seed}.json"
 
@@ -211,6 +227,7 @@ def run_eval(cmd: EvalCommand) -> dict:
     from fawam.eval.stats import success_table
 
     cmd.validate()
+    load_checkpoints(cmd)
     ids = checkpoint_ids(cmd)
     config, old = episode_config(cmd, ids), path_keyed_config(cmd, ids)
     cid, old_cid = config_id(to_jsonable(config)), config_id(to_jsonable(old))

@@ -26,7 +26,7 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from fawam.data.normalize import STATS_FILE, Normalizer
@@ -161,13 +161,27 @@ def save_record(config: dict, normalizer: Normalizer | None) -> dict:
     return record
 
 
+def read_weights(directory, tensors: bool = True):
+    """The tensors of the directory's weights file (its metadata with `tensors=False`), or
+    CheckpointDamagedError naming it when it is not readable safetensors (a damaged header)."""
+    weights = Path(directory) / WEIGHTS_FILE
+    try:
+        if tensors:
+            return load_file(str(weights))
+        with safe_open(str(weights), framework="pt") as f:
+            return f.metadata() or {}
+    except SafetensorError as e:
+        raise CheckpointDamagedError(f"{weights} is damaged: not readable as safetensors ({e}). "
+                                     "Nothing was loaded.") from e
+
+
 def verify_checkpoint(directory, tensors: dict[str, torch.Tensor] | None = None) -> None:
     """Raise CheckpointDamagedError, naming the file, unless the directory's files are what was
     saved (see the module docstring). `tensors`: the weights file, if already read."""
     directory = Path(directory)
     weights, config_path, stats_path = directory / WEIGHTS_FILE, directory / CONFIG_FILE, directory / STATS_FILE
     if tensors is None:
-        tensors = load_file(str(weights))
+        tensors = read_weights(directory)
     config = read_config(directory)
     recorded = config.get("modules")
     if not isinstance(recorded, dict) or not recorded:
@@ -185,8 +199,7 @@ def verify_checkpoint(directory, tensors: dict[str, torch.Tensor] | None = None)
         if got != want:
             raise CheckpointDamagedError(f"{weights} is damaged: module {prefix!r} has id {got}, {CONFIG_FILE} "
                                          f"records {want}. Nothing was loaded.")
-    with safe_open(str(weights), framework="pt") as f:
-        meta = f.metadata() or {}
+    meta = read_weights(directory, tensors=False)
     if META_CONFIG in meta:
         diffs = config_differences(json.loads(meta[META_CONFIG]), _defining(config), names=("saved", "now"))
         if diffs:
@@ -207,7 +220,7 @@ def load_modules(directory, modules: dict[str, torch.nn.Module]) -> None:
     prefix may name a submodule of a saved module: `action.force_encoder` loads stage 2's force
     encoder alone (what the corrector of stage 3 reads)."""
     directory = Path(directory)
-    tensors = load_file(str(directory / WEIGHTS_FILE))
+    tensors = read_weights(directory)
     problems = []
     for prefix, module in modules.items():
         expected = module.state_dict()

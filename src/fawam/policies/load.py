@@ -48,15 +48,22 @@ def load_policy(spec: str, env):
         from fawam.policies.scripted import ScriptedChunkPolicy
 
         return ScriptedChunkPolicy(env, mode=arg)
-    if existing_checkpoint(arg) not in _CHECKPOINTS:
+    return load_checkpoint(arg)
+
+
+def load_checkpoint(path: str):
+    """The policy of a checkpoint directory, loaded once per process, all or nothing and its files
+    verified: what `fawam serve` and `fawam eval` call before anything else, so a missing,
+    mismatched or damaged checkpoint is one error naming it before any output."""
+    if existing_checkpoint(path) not in _CHECKPOINTS:
         from fawam.policies.checkpoint import read_config
 
-        if read_config(arg).get("stage") == "vla":
+        if read_config(path).get("stage") == "vla":
             from fawam.policies.vla_policy import VlaPolicy as cls
         else:
             from fawam.policies.fawam_policy import FawamPolicy as cls
-        _CHECKPOINTS[arg] = cls.from_pretrained(arg)
-    return _CHECKPOINTS[arg]
+        _CHECKPOINTS[path] = cls.from_pretrained(path)
+    return _CHECKPOINTS[path]
 
 
 def policy_image_size(spec: str) -> tuple[int, int] | None:

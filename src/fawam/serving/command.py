@@ -92,7 +92,7 @@ def _rates() -> dict:
 def build(spec: str):
     """(new_policy, metadata, observation spec) for a policy spec."""
     from fawam.data.store import provenance
-    from fawam.policies.load import load_policy, parse_policy_spec
+    from fawam.policies.load import load_checkpoint, parse_policy_spec
 
     kind, arg = parse_policy_spec(spec)
     prov = provenance()
@@ -108,7 +108,7 @@ def build(spec: str):
         return (lambda: ScriptedSession(arg)), meta, ObservationSpec(wrench_window=60)
     from fawam.policies.checkpoint import read_config
 
-    base = load_policy(spec, None)
+    base = load_checkpoint(arg)
     w, p = base.windows, base.preset
     H, W = p.image_hw
     meta.update(chunk_len=int(w.chunk_len), wrench_window=int(w.wrench_window), cameras=list(w.cameras),
