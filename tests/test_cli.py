@@ -74,3 +74,13 @@ def test_collect_interventions_reads_the_registry_for_episodes_and_seeds(monkeyp
 def test_collect_without_preset_or_episodes_is_a_usage_error(capsys):
     assert main(["collect", "--task", "wipe_vase"]) == 2
     assert "give --preset, or --task and --episodes" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--image-keys", "K=wrist", "K=front", "K=top"],
+                                  ["--image-keys", "K=wrist", "--image-keys", "K=front", "K=top"]])
+def test_import_lerobot_keeps_every_image_key_mapping_given(argv):
+    from fawam.cli import build_parser
+
+    args = build_parser().parse_args(["import-lerobot", "ds", *argv])
+    assert args.image_keys == ["K=wrist", "K=front", "K=top"]
+    assert build_parser().parse_args(["import-lerobot", "ds"]).image_keys is None     # default: every video

@@ -218,6 +218,22 @@ def test_a_single_frame_rate_force_feature_is_held_to_120_hz_and_filtered(export
     assert sorted(ep.images()) == sorted(CAMS)
 
 
+def test_image_keys_import_every_mapping_and_refuse_a_camera_named_twice(exported, tmp_path, capsys):
+    """One video may fill several cameras (a one-camera dataset for a three-camera preset); two
+    videos may not fill one camera."""
+    ds, wrist = exported / "ds", "observation.images.wrist"
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--image-keys", f"{wrist}=wrist",
+                 "--image-keys", f"{wrist}=front", f"{wrist}=top"]) == 0
+    src, ep = load_episode(EpisodeStore(exported / "store").episodes()[0]), load_episode(EpisodeStore(tmp_path / "st").episodes()[0])
+    assert sorted(ep.images()) == sorted(CAMS)
+    assert all(np.array_equal(img, src.images()["wrist"]) for img in ep.images().values())
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "x"), "--image-keys", f"{wrist}=wrist",
+                 "observation.images.top=wrist"]) == 2
+    err = capsys.readouterr().err
+    assert "camera 'wrist' twice" in err and "observation.images.top" in err
+    assert not (tmp_path / "x").exists()
+
+
 def _foreign_copy(src: Path, dst: Path) -> Path:
     """A dataset as another recorder would write it: one [6] force per frame, no fawam columns."""
     import shutil

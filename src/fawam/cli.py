@@ -5,7 +5,8 @@ Each subcommand's options are the fields of its config dataclass (`add_options`)
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
 `--progress / --no-progress`, a `Literal[...]` lists its choices, a tuple takes several values; help
 texts come from the field's metadata, which may also rename the flag (`flag`), add `aliases` and
-make a tuple a repeated flag (`action="append"`: `--task a --task b`). Hyper-parameter overrides of
+make a tuple a repeated flag (`action="append"`: `--task a --task b`; `action="extend"`: `--key a b
+--key c`, every value kept). Hyper-parameter overrides of
 a preset are added with `optional=True`: not given means "the preset's value".
 """
 
@@ -68,11 +69,12 @@ def add_options(parser, cls, seen: set, optional: bool = False, skip=(), title: 
         elif origin in (tuple, list) or tp in (tuple, list):
             args = [a for a in get_args(tp) if a is not Ellipsis]
             kw["type"] = args[0] if args else float
-            if f.metadata.get("action") == "append":      # the flag repeated, one value each
+            action = f.metadata.get("action")
+            if action in ("append", "extend"):              # the flag repeated: one value / several each
                 if kw["default"] is not None:
                     raise TypeError(f"{cls.__name__}.{f.name}: a repeated option needs the default None")
-                kw["action"] = "append"
-            else:
+                kw["action"] = action
+            if action != "append":
                 kw["nargs"] = "+"
         elif tp in (int, float, str):
             kw["type"] = tp

@@ -42,8 +42,9 @@ class ImportLerobotCommand:
     state_key: tuple[str, ...] = field(default=("observation.state",), metadata={
         "help": "feature(s) concatenated into the 12-D proprio (pose, rates)"})
     action_key: str = field(default="action", metadata={"help": "the 6-D target pose feature"})
-    image_keys: tuple[str, ...] | None = field(default=None, metadata={
-        "help": "video features to import, KEY or KEY=CAMERA (default: all, camera = the key's last part)"})
+    image_keys: tuple[str, ...] | None = field(default=None, metadata={"action": "extend", "help":
+        "video features to import, KEY or KEY=CAMERA, repeatable; one KEY may fill several cameras, a camera "
+        "takes one KEY (default: all, camera = the key's last part)"})
     task: str | None = field(default=None, metadata={
         "help": "fawam task name for episodes that do not name one (a dataset not written by fawam)"})
     tare_samples: int = field(default=0, metadata={"help": "foreign wrench: tare by the mean of the first N samples"})
@@ -51,13 +52,18 @@ class ImportLerobotCommand:
 
 
 def _cameras(cmd: ImportLerobotCommand, info: dict) -> dict[str, str]:
+    """camera -> the video feature it is read from."""
     keys = cmd.image_keys or tuple(k for k, f in info["features"].items() if f["dtype"] == "video")
     out = {}
     for item in keys:
         key, _, cam = item.partition("=")
         if key not in info["features"] or info["features"][key]["dtype"] != "video":
             raise ValueError(f"--image-keys: {key!r} is not a video feature of the dataset")
-        out[key] = cam or key.rsplit(".", 1)[-1]
+        cam = cam or key.rsplit(".", 1)[-1]
+        if cam in out:
+            raise ValueError(f"--image-keys: camera {cam!r} twice, from {out[cam]!r} and {key!r}; "
+                             "name each camera once (KEY=CAMERA)")
+        out[cam] = key
     return out
 
 
@@ -154,7 +160,15 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
             written.append(write_episode(cmd.out, episode))
         except EpisodeExistsError as err:
             raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
-    return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras.values())}
+    return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras)}
+
+
+def _episode_video(root: Path, info: dict, row: dict, key: str, T: int) -> np.ndarray:
+    """The T frames of video feature `key` of the episode `row`."""
+    i = row[f"videos/{key}/chunk_index"] * info["chunks_size"] + row[f"videos/{key}/file_index"]
+    path = root / info["video_path"].format(video_key=key, chunk_index=i // info["chunks_size"],
+                                            file_index=i % info["chunks_size"])
+    return read_video_span(path, float(row[f"videos/{key}/from_timestamp"]), T, int(info["fps"]))
 
 
 def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, tasks: dict, per_task: dict) -> dict:
@@ -164,11 +178,11 @@ def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, 
     frames = {"t_s": cols["fawam.t_s"].reshape(-1) if "fawam.t_s" in cols else cols["timestamp"].astype(np.float64).reshape(-1)}
     frames["proprio"] = np.concatenate([cols[k].reshape(T, -1) for k in cmd.state_key], axis=1)
     frames["action"] = cols[cmd.action_key].reshape(T, -1)
-    for key, cam in cameras.items():
-        i = row[f"videos/{key}/chunk_index"] * info["chunks_size"] + row[f"videos/{key}/file_index"]
-        path = root / info["video_path"].format(video_key=key, chunk_index=i // info["chunks_size"],
-                                                file_index=i % info["chunks_size"])
-        frames[f"image.{cam}"] = read_video_span(path, float(row[f"videos/{key}/from_timestamp"]), T, fps)
+    videos = {}
+    for cam, key in cameras.items():
+        if key not in videos:                                   # one video may fill several cameras
+            videos[key] = _episode_video(root, info, row, key, T)
+        frames[f"image.{cam}"] = videos[key]
     instruction = tasks[int(cols["task_index"][0])]
     if ours:
         full = json.loads(row[fmt.META_COLUMN])
@@ -194,7 +208,7 @@ def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, 
         meta = {"task": task, "episode_index": index, "seed": int(row.get("seed", row["episode_index"])),
                 "success": bool(row.get("success", True)), "instruction": instruction, "kind": "demonstration",
                 "num_frames": T, "num_wrench": len(wrench["t_s"]), "rates_hz": rates,
-                "cameras": list(cameras.values()), "wrench_import": {
+                "cameras": list(cameras), "wrench_import": {
                     "key": cmd.wrench_key, "how": how, "tare_samples": cmd.tare_samples, "filtered": cmd.filter}}
     meta["imported_from"] = {"lerobot_dataset": str(root.resolve()), "episode_index": int(row["episode_index"])}
     return {"meta": meta, "rates_hz": rates, "streams": {"wrench": wrench, "frames": frames}}
