@@ -234,6 +234,21 @@ def test_image_keys_import_every_mapping_and_refuse_a_camera_named_twice(exporte
     assert not (tmp_path / "x").exists()
 
 
+def test_re_importing_a_foreign_dataset_is_refused_and_the_store_keeps_its_episodes(exported, tmp_path, capsys):
+    ds = _foreign_copy(exported / "ds", tmp_path / "foreign")
+    argv = ["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--wrench-key", "observation.force",
+            "--task", "wipe_vase", "--image-keys", "observation.images.wrist"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    before = sorted(p.name for p in EpisodeStore(tmp_path / "st").episodes())
+    assert len(before) == 6
+    assert main(argv) == 2                                       # the same dataset again: nothing appended
+    err = capsys.readouterr().err
+    assert "already holds episodes [0, 1, 2, 3, 4, 5]" in err and str(ds.resolve()) in err
+    assert sorted(p.name for p in EpisodeStore(tmp_path / "st").episodes()) == before
+    assert main([*argv, "--task", "erase_whiteboard"]) == 2      # under another task neither
+
+
 def _foreign_copy(src: Path, dst: Path) -> Path:
     """A dataset as another recorder would write it: one [6] force per frame, no fawam columns."""
     import shutil

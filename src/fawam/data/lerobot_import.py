@@ -26,7 +26,7 @@ import numpy as np
 
 from fawam.data import lerobot_format as fmt
 from fawam.data.lerobot_export import DROP_META
-from fawam.data.store import EpisodeExistsError, EpisodeStore, write_episode
+from fawam.data.store import EpisodeCorruptError, EpisodeExistsError, EpisodeStore, read_meta, write_episode
 from fawam.signal import WrenchFilter
 from fawam.suite import TASK_NAMES, WRENCH_HZ
 
@@ -122,7 +122,8 @@ def _wrench_foreign(values: np.ndarray, t: np.ndarray, fps: int, cmd: ImportLero
 
 def import_lerobot(cmd: ImportLerobotCommand) -> dict:
     """Write every episode of the dataset into the store `cmd.out`; refuses before writing anything
-    when the mapping cannot give fawam's streams (missing keys, wrong sizes, an unknown task)."""
+    when the mapping cannot give fawam's streams (missing keys, wrong sizes, an unknown task) or
+    the store holds episodes imported from this dataset already (a second import appends nothing)."""
     import pyarrow as pa
 
     root = Path(cmd.dataset)
@@ -149,18 +150,37 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
     data = fmt.read_parquet_dir(root / "data")
     ep_col = data.column("episode_index").to_numpy()
     written, per_task = [], {}
-    for row in episodes:
-        e = int(row["episode_index"])
-        rows = data.filter(pa.array(ep_col == e))
-        order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
-        cols = {k: fmt.column_array(rows, k, tuple(f["shape"]), f["dtype"])[order]
-                for k, f in feats.items() if f["dtype"] not in ("video", "image", "string") and k in rows.column_names}
-        episode = _episode(cmd, root, info, row, cols, cameras, tasks, per_task)
-        try:
-            written.append(write_episode(cmd.out, episode))
-        except EpisodeExistsError as err:
-            raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
+    try:
+        _refuse_imported(cmd.out, root, [int(row["episode_index"]) for row in episodes])
+        for row in episodes:
+            e = int(row["episode_index"])
+            rows = data.filter(pa.array(ep_col == e))
+            order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
+            cols = {k: fmt.column_array(rows, k, tuple(f["shape"]), f["dtype"])[order] for k, f in feats.items()
+                    if f["dtype"] not in ("video", "image", "string") and k in rows.column_names}
+            written.append(write_episode(cmd.out, _episode(cmd, root, info, row, cols, cameras, tasks, per_task)))
+    except EpisodeExistsError as err:
+        raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
     return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras)}
+
+
+def _refuse_imported(out: str, root: Path, indices: list[int]) -> None:
+    """EpisodeExistsError if the store holds an episode imported from this dataset before (its
+    meta.json's `imported_from`): our export's episodes keep their indices and would collide
+    anyway, a foreign dataset's are numbered after the store's, so they are known by their source."""
+    source, held = str(root.resolve()), {}
+    for path in EpisodeStore(out).episodes():
+        try:
+            origin = read_meta(path).get("imported_from") or {}
+        except EpisodeCorruptError:
+            continue
+        if origin.get("lerobot_dataset") == source:
+            held[int(origin["episode_index"])] = path
+    again = sorted(set(held) & set(indices))
+    if again:
+        shown = f"{again[:8]}{f' and {len(again) - 8} more' if len(again) > 8 else ''}"
+        raise EpisodeExistsError(f"{out} already holds episodes {shown} of {source} (imported before, e.g. as "
+                                 f"{held[again[0]]})")
 
 
 def _episode_video(root: Path, info: dict, row: dict, key: str, T: int) -> np.ndarray:
