@@ -249,6 +249,28 @@ def test_re_importing_a_foreign_dataset_is_refused_and_the_store_keeps_its_episo
     assert main([*argv, "--task", "erase_whiteboard"]) == 2      # under another task neither
 
 
+def test_a_dataset_of_another_image_size_is_refused_before_stage_ae_naming_both_sizes(tmp_path, capsys):
+    """64 x 80 images import (a store holds any size) but the tiny preset's models read 96 x 128:
+    every stage says so before training, instead of stage video failing in its patchify."""
+    from fawam.data.store import write_episode
+    from synthetic_store import synthetic_episode
+
+    for i, seed in enumerate((0, 9)):
+        write_episode(tmp_path / "small", synthetic_episode("wipe_vase", i, seed, frames=12, hw=(64, 80)), fsync=False)
+    assert main(["export-lerobot", "--store", str(tmp_path / "small"), "--out", str(tmp_path / "ds")]) == 0
+    ds = _foreign_copy(tmp_path / "ds", tmp_path / "foreign")
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--wrench-key", "observation.force",
+                 "--task", "wipe_vase"]) == 0
+    capsys.readouterr()
+    for stage in ("ae", "video"):
+        assert main(["train", "--stage", stage, "--preset", "tiny", "--data", str(tmp_path / "st"),
+                     "--out", str(tmp_path / "runs"), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "64x80" in err and "preset 'tiny'" in err and "96x128" in err and "128x96" in err, err
+        assert "Traceback" not in err and err.count("\n") == 1
+    assert not (tmp_path / "runs").exists()
+
+
 def _foreign_copy(src: Path, dst: Path) -> Path:
     """A dataset as another recorder would write it: one [6] force per frame, no fawam columns."""
     import shutil

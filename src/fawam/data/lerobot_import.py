@@ -13,7 +13,9 @@ Such a reading is stored as `raw`; `filtered` is the project's causal 10 Hz Butt
 after subtracting the mean of the first `--tare-samples` samples (none by default: only the
 dataset's author knows whether its start is free air), or the reading itself with `--no-filter`
 when it is filtered already. The wrench must be in the sensor frame as the environment-on-tool
-wrench (fawam's convention, see the exported card) for a model trained on both to agree.
+wrench (fawam's convention, see the exported card) for a model trained on both to agree. Images
+keep the dataset's size: `fawam train` refuses episodes whose images are not its preset's (96 x 128,
+H x W, for tiny and small), so resize other videos before importing them.
 """
 
 from __future__ import annotations

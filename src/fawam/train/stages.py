@@ -30,6 +30,7 @@ import torch.nn as nn
 
 from fawam.data.latents import LatentCache
 from fawam.data.normalize import Normalizer
+from fawam.data.store import read_meta
 from fawam.data.windows import EpisodeRef, WindowConfig, select_episodes
 from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import (load_modules, read_config, read_normalizer, require_same_config,
@@ -172,15 +173,38 @@ def warn_if_nothing_held_out(n_heldout: int, root, heldout_every: int, collect: 
                       f"e.g. `{collect} --task <task> --episodes {heldout_every}`.", NoHeldOutWarning, stacklevel=3)
 
 
-def stage_episodes(opts, windows):
-    """(train, held-out, skipped): skipped are the damaged episodes left out, (path, reason) each."""
+def stage_episodes(opts, windows, image_hw):
+    """(train, held-out, skipped): skipped are the damaged episodes left out, (path, reason) each.
+    Their images must be the model's `image_hw` (check_image_size)."""
     skipped: list = []
     train = select_episodes(opts.data, "train", windows, opts.tasks, opts.max_episodes_per_task, skipped)
     held = select_episodes(opts.data, "heldout", windows, opts.tasks, opts.max_episodes_per_task, skipped)
     if not train:
         raise ValueError(f"no successful training episodes in {opts.data} (tasks {opts.tasks or 'all'})")
+    check_image_size(train + held, windows.cameras, image_hw, opts)
     warn_if_nothing_held_out(len(held), opts.data, windows.heldout_every)
     return train, held, skipped
+
+
+def _image_hw(meta: dict, camera: str) -> tuple[int, int] | None:
+    """(H, W) of an episode's camera images from its meta.json (None if it has none)."""
+    shapes = [f["shape"] for f in meta["files"].values() if f["group"] == "frames" and f["name"] == f"image.{camera}"]
+    return (int(shapes[0][1]), int(shapes[0][2])) if shapes and len(shapes[0]) == 4 else None
+
+
+def check_image_size(refs: list[EpisodeRef], cameras, image_hw, opts) -> None:
+    """Refuse episodes whose images are not the preset's size, from meta.json (nothing decoded),
+    before any stage trains: the autoencoder, convolutional, would train on them and the video
+    model fail on their latents (a dataset imported from LeRobot keeps its own size)."""
+    H, W = (int(x) for x in image_hw)
+    odd = [(r.path, cam, hw) for r in refs for cam in cameras
+           if (hw := _image_hw(read_meta(r.path), cam)) not in (None, (H, W))]
+    if odd:
+        path, cam, (h, w) = odd[0]
+        raise ValueError(f"preset {opts.preset!r} reads {H}x{W} (HxW) images, but {len({p for p, _, _ in odd})} of "
+                         f"{len(refs)} episodes of {opts.data} hold another size, e.g. {path} camera {cam!r} "
+                         f"{h}x{w}; resize the dataset's videos to {W}x{H} (width x height) before importing it, "
+                         f"collect at that size (--image-width {W} --image-height {H}), or train a preset of that size")
 
 
 def skipped_damaged(skipped: list) -> dict[str, str]:
@@ -263,7 +287,7 @@ def build_stage(opts: RunOptions, progress=None) -> Stage:
 
 def _ae_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = stage_episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     torch.manual_seed(cfg.seed)
     ae = ConvAutoencoder(preset.autoencoder)
     train_pool = ImagePool(train, windows.cameras, cfg.ae_frame_stride, progress)
@@ -283,7 +307,7 @@ def _ae_stage(opts, progress):
 
 def _video_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = stage_episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     ae = ConvAutoencoder(preset.autoencoder)
     src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
     cache = latent_cache(opts, windows, ae)
@@ -303,7 +327,7 @@ def _video_stage(opts, progress):
 
 def _action_stage(opts, progress):
     preset, windows, tp, cfg = resolve(opts)
-    train, held, skipped = stage_episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     ae, video = ConvAutoencoder(preset.autoencoder), VideoDiT(preset.video)
     video_fields = ["model.autoencoder", "model.video", "windows.memory_frames", "windows.future_frames",
                     "windows.memory_stride", "windows.future_stride", "windows.cameras", "windows.tasks",

@@ -43,7 +43,7 @@ class VlaTrain(nn.Module):
 def vla_stage(opts, progress=None) -> Stage:
     preset, windows, tp, cfg = resolve(opts)
     model = vla_preset(opts.preset, opts.vla_force, windows)
-    train, held, skipped = stage_episodes(opts, windows)
+    train, held, skipped = stage_episodes(opts, windows, model.image_hw)
     ae = ConvAutoencoder(model.autoencoder)
     src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
     cache = latent_cache(opts, windows, ae)
