@@ -219,3 +219,43 @@ def test_cli_eval_prints_the_table_and_names_a_missing_policy(tmp_path, capsys):
     assert "peel_cucumber" in out and "1/1" in out and "overall" in out
     assert main(["eval", "--tasks", "peel_cucumber", "--out", str(tmp_path / "x")]) == 2
     assert "--policy" in capsys.readouterr().err
+
+
+def _refusal(argv, capsys) -> str:
+    """The one line a command refusing with rc 2 writes, after its 'fawam <command>: error: '."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err.split(": error: ", 1)[1].strip()
+
+
+def test_eval_and_serve_name_a_missing_checkpoint_alike(tmp_path, capsys):
+    missing = str(tmp_path / "no" / "such" / "path")
+    said = _refusal(["eval", "--policy", missing, "--tasks", "peel_cucumber", "--out", str(tmp_path / "out")], capsys)
+    assert said == _refusal(["serve", "--policy", missing, "--port", "0"], capsys)
+    assert said == f"policy checkpoint {missing} does not exist (or give scripted:<mode>)"
+    assert not (tmp_path / "out").exists()
+
+
+def _flip_a_tensor_byte(path):
+    data = bytearray(path.read_bytes())
+    data[-8] ^= 0xFF                                        # the last tensor's bytes, same size
+    path.write_bytes(bytes(data))
+
+
+def _flip_a_header_byte(path):
+    data = bytearray(path.read_bytes())
+    data[10] ^= 0xFF                                        # the JSON header after its 8-byte length
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("flip", [_flip_a_tensor_byte, _flip_a_header_byte])
+def test_eval_refuses_a_damaged_checkpoint_like_serve_before_writing_anything(tmp_path, capsys, flip):
+    path = save_policy(make_policy(), tmp_path / "ckpt")
+    flip(path / "model.safetensors")
+    out = tmp_path / "out"
+    said = _refusal(["eval", "--policy", str(path), "--tasks", "erase_whiteboard", "--trials", "1",
+                     "--out", str(out), "--no-progress"], capsys)
+    assert said == _refusal(["serve", "--policy", str(path), "--port", "0"], capsys)
+    assert "model.safetensors" in said and "damaged" in said
+    assert not out.exists()                                 # no config.json, no episode started

@@ -218,6 +218,59 @@ def test_a_single_frame_rate_force_feature_is_held_to_120_hz_and_filtered(export
     assert sorted(ep.images()) == sorted(CAMS)
 
 
+def test_image_keys_import_every_mapping_and_refuse_a_camera_named_twice(exported, tmp_path, capsys):
+    """One video may fill several cameras (a one-camera dataset for a three-camera preset); two
+    videos may not fill one camera."""
+    ds, wrist = exported / "ds", "observation.images.wrist"
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--image-keys", f"{wrist}=wrist",
+                 "--image-keys", f"{wrist}=front", f"{wrist}=top"]) == 0
+    src, ep = load_episode(EpisodeStore(exported / "store").episodes()[0]), load_episode(EpisodeStore(tmp_path / "st").episodes()[0])
+    assert sorted(ep.images()) == sorted(CAMS)
+    assert all(np.array_equal(img, src.images()["wrist"]) for img in ep.images().values())
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "x"), "--image-keys", f"{wrist}=wrist",
+                 "observation.images.top=wrist"]) == 2
+    err = capsys.readouterr().err
+    assert "camera 'wrist' twice" in err and "observation.images.top" in err
+    assert not (tmp_path / "x").exists()
+
+
+def test_re_importing_a_foreign_dataset_is_refused_and_the_store_keeps_its_episodes(exported, tmp_path, capsys):
+    ds = _foreign_copy(exported / "ds", tmp_path / "foreign")
+    argv = ["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--wrench-key", "observation.force",
+            "--task", "wipe_vase", "--image-keys", "observation.images.wrist"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    before = sorted(p.name for p in EpisodeStore(tmp_path / "st").episodes())
+    assert len(before) == 6
+    assert main(argv) == 2                                       # the same dataset again: nothing appended
+    err = capsys.readouterr().err
+    assert "already holds episodes [0, 1, 2, 3, 4, 5]" in err and str(ds.resolve()) in err
+    assert sorted(p.name for p in EpisodeStore(tmp_path / "st").episodes()) == before
+    assert main([*argv, "--task", "erase_whiteboard"]) == 2      # under another task neither
+
+
+def test_a_dataset_of_another_image_size_is_refused_before_stage_ae_naming_both_sizes(tmp_path, capsys):
+    """64 x 80 images import (a store holds any size) but the tiny preset's models read 96 x 128:
+    every stage says so before training, instead of stage video failing in its patchify."""
+    from fawam.data.store import write_episode
+    from synthetic_store import synthetic_episode
+
+    for i, seed in enumerate((0, 9)):
+        write_episode(tmp_path / "small", synthetic_episode("wipe_vase", i, seed, frames=12, hw=(64, 80)), fsync=False)
+    assert main(["export-lerobot", "--store", str(tmp_path / "small"), "--out", str(tmp_path / "ds")]) == 0
+    ds = _foreign_copy(tmp_path / "ds", tmp_path / "foreign")
+    assert main(["import-lerobot", str(ds), "--out", str(tmp_path / "st"), "--wrench-key", "observation.force",
+                 "--task", "wipe_vase"]) == 0
+    capsys.readouterr()
+    for stage in ("ae", "video"):
+        assert main(["train", "--stage", stage, "--preset", "tiny", "--data", str(tmp_path / "st"),
+                     "--out", str(tmp_path / "runs"), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "64x80" in err and "preset 'tiny'" in err and "96x128" in err and "128x96" in err, err
+        assert "Traceback" not in err and err.count("\n") == 1
+    assert not (tmp_path / "runs").exists()
+
+
 def _foreign_copy(src: Path, dst: Path) -> Path:
     """A dataset as another recorder would write it: one [6] force per frame, no fawam columns."""
     import shutil

@@ -13,7 +13,9 @@ Such a reading is stored as `raw`; `filtered` is the project's causal 10 Hz Butt
 after subtracting the mean of the first `--tare-samples` samples (none by default: only the
 dataset's author knows whether its start is free air), or the reading itself with `--no-filter`
 when it is filtered already. The wrench must be in the sensor frame as the environment-on-tool
-wrench (fawam's convention, see the exported card) for a model trained on both to agree.
+wrench (fawam's convention, see the exported card) for a model trained on both to agree. Images
+keep the dataset's size: `fawam train` refuses episodes whose images are not its preset's (96 x 128,
+H x W, for tiny and small), so resize other videos before importing them.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 
 from fawam.data import lerobot_format as fmt
 from fawam.data.lerobot_export import DROP_META
-from fawam.data.store import EpisodeExistsError, EpisodeStore, write_episode
+from fawam.data.store import EpisodeCorruptError, EpisodeExistsError, EpisodeStore, read_meta, write_episode
 from fawam.signal import WrenchFilter
 from fawam.suite import TASK_NAMES, WRENCH_HZ
 
@@ -42,8 +44,9 @@ class ImportLerobotCommand:
     state_key: tuple[str, ...] = field(default=("observation.state",), metadata={
         "help": "feature(s) concatenated into the 12-D proprio (pose, rates)"})
     action_key: str = field(default="action", metadata={"help": "the 6-D target pose feature"})
-    image_keys: tuple[str, ...] | None = field(default=None, metadata={
-        "help": "video features to import, KEY or KEY=CAMERA (default: all, camera = the key's last part)"})
+    image_keys: tuple[str, ...] | None = field(default=None, metadata={"action": "extend", "help":
+        "video features to import, KEY or KEY=CAMERA, repeatable; one KEY may fill several cameras, a camera "
+        "takes one KEY (default: all, camera = the key's last part)"})
     task: str | None = field(default=None, metadata={
         "help": "fawam task name for episodes that do not name one (a dataset not written by fawam)"})
     tare_samples: int = field(default=0, metadata={"help": "foreign wrench: tare by the mean of the first N samples"})
@@ -51,13 +54,18 @@ class ImportLerobotCommand:
 
 
 def _cameras(cmd: ImportLerobotCommand, info: dict) -> dict[str, str]:
+    """camera -> the video feature it is read from."""
     keys = cmd.image_keys or tuple(k for k, f in info["features"].items() if f["dtype"] == "video")
     out = {}
     for item in keys:
         key, _, cam = item.partition("=")
         if key not in info["features"] or info["features"][key]["dtype"] != "video":
             raise ValueError(f"--image-keys: {key!r} is not a video feature of the dataset")
-        out[key] = cam or key.rsplit(".", 1)[-1]
+        cam = cam or key.rsplit(".", 1)[-1]
+        if cam in out:
+            raise ValueError(f"--image-keys: camera {cam!r} twice, from {out[cam]!r} and {key!r}; "
+                             "name each camera once (KEY=CAMERA)")
+        out[cam] = key
     return out
 
 
@@ -116,7 +124,8 @@ def _wrench_foreign(values: np.ndarray, t: np.ndarray, fps: int, cmd: ImportLero
 
 def import_lerobot(cmd: ImportLerobotCommand) -> dict:
     """Write every episode of the dataset into the store `cmd.out`; refuses before writing anything
-    when the mapping cannot give fawam's streams (missing keys, wrong sizes, an unknown task)."""
+    when the mapping cannot give fawam's streams (missing keys, wrong sizes, an unknown task) or
+    the store holds episodes imported from this dataset already (a second import appends nothing)."""
     import pyarrow as pa
 
     root = Path(cmd.dataset)
@@ -143,18 +152,45 @@ def import_lerobot(cmd: ImportLerobotCommand) -> dict:
     data = fmt.read_parquet_dir(root / "data")
     ep_col = data.column("episode_index").to_numpy()
     written, per_task = [], {}
-    for row in episodes:
-        e = int(row["episode_index"])
-        rows = data.filter(pa.array(ep_col == e))
-        order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
-        cols = {k: fmt.column_array(rows, k, tuple(f["shape"]), f["dtype"])[order]
-                for k, f in feats.items() if f["dtype"] not in ("video", "image", "string") and k in rows.column_names}
-        episode = _episode(cmd, root, info, row, cols, cameras, tasks, per_task)
+    try:
+        _refuse_imported(cmd.out, root, [int(row["episode_index"]) for row in episodes])
+        for row in episodes:
+            e = int(row["episode_index"])
+            rows = data.filter(pa.array(ep_col == e))
+            order = np.argsort(rows.column("frame_index").to_numpy(), kind="stable")
+            cols = {k: fmt.column_array(rows, k, tuple(f["shape"]), f["dtype"])[order] for k, f in feats.items()
+                    if f["dtype"] not in ("video", "image", "string") and k in rows.column_names}
+            written.append(write_episode(cmd.out, _episode(cmd, root, info, row, cols, cameras, tasks, per_task)))
+    except EpisodeExistsError as err:
+        raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
+    return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras)}
+
+
+def _refuse_imported(out: str, root: Path, indices: list[int]) -> None:
+    """EpisodeExistsError if the store holds an episode imported from this dataset before (its
+    meta.json's `imported_from`): our export's episodes keep their indices and would collide
+    anyway, a foreign dataset's are numbered after the store's, so they are known by their source."""
+    source, held = str(root.resolve()), {}
+    for path in EpisodeStore(out).episodes():
         try:
-            written.append(write_episode(cmd.out, episode))
-        except EpisodeExistsError as err:
-            raise ValueError(f"{err}; import into a store that does not hold these episodes yet") from err
-    return {"episodes": len(written), "out": cmd.out, "cameras": sorted(cameras.values())}
+            origin = read_meta(path).get("imported_from") or {}
+        except EpisodeCorruptError:
+            continue
+        if origin.get("lerobot_dataset") == source:
+            held[int(origin["episode_index"])] = path
+    again = sorted(set(held) & set(indices))
+    if again:
+        shown = f"{again[:8]}{f' and {len(again) - 8} more' if len(again) > 8 else ''}"
+        raise EpisodeExistsError(f"{out} already holds episodes {shown} of {source} (imported before, e.g. as "
+                                 f"{held[again[0]]})")
+
+
+def _episode_video(root: Path, info: dict, row: dict, key: str, T: int) -> np.ndarray:
+    """The T frames of video feature `key` of the episode `row`."""
+    i = row[f"videos/{key}/chunk_index"] * info["chunks_size"] + row[f"videos/{key}/file_index"]
+    path = root / info["video_path"].format(video_key=key, chunk_index=i // info["chunks_size"],
+                                            file_index=i % info["chunks_size"])
+    return read_video_span(path, float(row[f"videos/{key}/from_timestamp"]), T, int(info["fps"]))
 
 
 def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, tasks: dict, per_task: dict) -> dict:
@@ -164,11 +200,11 @@ def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, 
     frames = {"t_s": cols["fawam.t_s"].reshape(-1) if "fawam.t_s" in cols else cols["timestamp"].astype(np.float64).reshape(-1)}
     frames["proprio"] = np.concatenate([cols[k].reshape(T, -1) for k in cmd.state_key], axis=1)
     frames["action"] = cols[cmd.action_key].reshape(T, -1)
-    for key, cam in cameras.items():
-        i = row[f"videos/{key}/chunk_index"] * info["chunks_size"] + row[f"videos/{key}/file_index"]
-        path = root / info["video_path"].format(video_key=key, chunk_index=i // info["chunks_size"],
-                                                file_index=i % info["chunks_size"])
-        frames[f"image.{cam}"] = read_video_span(path, float(row[f"videos/{key}/from_timestamp"]), T, fps)
+    videos = {}
+    for cam, key in cameras.items():
+        if key not in videos:                                   # one video may fill several cameras
+            videos[key] = _episode_video(root, info, row, key, T)
+        frames[f"image.{cam}"] = videos[key]
     instruction = tasks[int(cols["task_index"][0])]
     if ours:
         full = json.loads(row[fmt.META_COLUMN])
@@ -194,7 +230,7 @@ def _episode(cmd, root: Path, info: dict, row: dict, cols: dict, cameras: dict, 
         meta = {"task": task, "episode_index": index, "seed": int(row.get("seed", row["episode_index"])),
                 "success": bool(row.get("success", True)), "instruction": instruction, "kind": "demonstration",
                 "num_frames": T, "num_wrench": len(wrench["t_s"]), "rates_hz": rates,
-                "cameras": list(cameras.values()), "wrench_import": {
+                "cameras": list(cameras), "wrench_import": {
                     "key": cmd.wrench_key, "how": how, "tare_samples": cmd.tare_samples, "filtered": cmd.filter}}
     meta["imported_from"] = {"lerobot_dataset": str(root.resolve()), "episode_index": int(row["episode_index"])}
     return {"meta": meta, "rates_hz": rates, "streams": {"wrench": wrench, "frames": frames}}

@@ -41,12 +41,12 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
     """The module ids (config.json "modules") of the policy and corrector checkpoints;
     'scripted:<mode>' for a scripted policy, the server's model_id for a remote one, None for no
     corrector."""
-    from fawam.policies.load import parse_policy_spec
+    from fawam.policies.load import existing_checkpoint, parse_policy_spec
 
-    def ids(directory: str) -> dict:
+    def ids(directory: str, what: str = "policy") -> dict:
         from fawam.policies.checkpoint import read_config
 
-        return read_config(directory)["modules"]
+        return read_config(existing_checkpoint(directory, what))["modules"]
 
     if cmd.remote:
         from fawam.runtime.remote import RemotePolicy
@@ -55,12 +55,24 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
             policy = remote.metadata.get("model_id")
     else:
         kind, arg = parse_policy_spec(cmd.policy)
-        if kind == "checkpoint" and not Path(arg).is_dir():
-            raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
         policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
-    if cmd.corrector and not Path(cmd.corrector).is_dir():
-        raise FileNotFoundError(f"corrector checkpoint {cmd.corrector} does not exist")
-    return {"policy": policy, "corrector": ids(cmd.corrector) if cmd.corrector else None}
+    return {"policy": policy, "corrector": ids(cmd.corrector, "corrector") if cmd.corrector else None}
+
+
+def load_checkpoints(cmd: EvalCommand) -> None:
+    """Load the policy and corrector checkpoints here, before any output, as `fawam serve` loads its
+    policy: a missing, mismatched or damaged one is one error, not one in every episode. The
+    policy stays loaded for the episodes of this process."""
+    from fawam.policies.load import existing_checkpoint, load_checkpoint, parse_policy_spec
+
+    if cmd.policy:
+        kind, arg = parse_policy_spec(cmd.policy)
+        if kind == "checkpoint":
+            load_checkpoint(arg)
+    if cmd.corrector:
+        from fawam.policies.residual_corrector import LearnedCorrector
+
+        LearnedCorrector.from_pretrained(existing_checkpoint(cmd.corrector, "corrector"))
 
 
 def episode_path(out: Path, task: str, seed: int) -> Path:
@@ -214,6 +226,7 @@ def run_eval(cmd: EvalCommand) -> dict:
     from fawam.eval.stats import success_table
 
     cmd.validate()
+    load_checkpoints(cmd)
     cmd = with_suite_version(cmd)
     ids = checkpoint_ids(cmd)
     config, old = episode_config(cmd, ids), path_keyed_config(cmd, ids)

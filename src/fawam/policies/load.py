@@ -32,6 +32,15 @@ def parse_policy_spec(spec: str) -> tuple[str, str]:
     return "checkpoint", spec
 
 
+def existing_checkpoint(path: str, what: str = "policy") -> str:
+    """`path`, or the one error every command gives for a checkpoint that is not there (a path that
+    is there but holds no checkpoint is read_config's to name)."""
+    if not Path(path).exists():
+        hint = " (or give scripted:<mode>)" if what == "policy" else ""
+        raise FileNotFoundError(f"{what} checkpoint {path} does not exist{hint}")
+    return path
+
+
 def load_policy(spec: str, env):
     """The chunk policy named by `spec`, for episodes of `env` (a scripted policy reads its plan)."""
     kind, arg = parse_policy_spec(spec)
@@ -39,17 +48,22 @@ def load_policy(spec: str, env):
         from fawam.policies.scripted import ScriptedChunkPolicy
 
         return ScriptedChunkPolicy(env, mode=arg)
-    if not Path(arg).is_dir():
-        raise FileNotFoundError(f"policy checkpoint {arg} does not exist (or give scripted:<mode>)")
-    if arg not in _CHECKPOINTS:
+    return load_checkpoint(arg)
+
+
+def load_checkpoint(path: str):
+    """The policy of a checkpoint directory, loaded once per process, all or nothing and its files
+    verified: what `fawam serve` and `fawam eval` call before anything else, so a missing,
+    mismatched or damaged checkpoint is one error naming it before any output."""
+    if existing_checkpoint(path) not in _CHECKPOINTS:
         from fawam.policies.checkpoint import read_config
 
-        if read_config(arg).get("stage") == "vla":
+        if read_config(path).get("stage") == "vla":
             from fawam.policies.vla_policy import VlaPolicy as cls
         else:
             from fawam.policies.fawam_policy import FawamPolicy as cls
-        _CHECKPOINTS[arg] = cls.from_pretrained(arg)
-    return _CHECKPOINTS[arg]
+        _CHECKPOINTS[path] = cls.from_pretrained(path)
+    return _CHECKPOINTS[path]
 
 
 def policy_image_size(spec: str) -> tuple[int, int] | None:
@@ -59,7 +73,7 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
         return None
     from fawam.policies.checkpoint import read_config
 
-    h, w = read_config(arg)["model"]["image_hw"]
+    h, w = read_config(existing_checkpoint(arg))["model"]["image_hw"]
     return int(w), int(h)
 
 
@@ -70,7 +84,7 @@ def policy_chunk_len(spec: str) -> int:
         return 30
     from fawam.policies.checkpoint import read_config
 
-    return int(read_config(arg)["windows"]["chunk_len"])
+    return int(read_config(existing_checkpoint(arg))["windows"]["chunk_len"])
 
 
 def policy_suite_version(spec: str) -> str | None:
@@ -81,5 +95,5 @@ def policy_suite_version(spec: str) -> str | None:
         return None
     from fawam.policies.checkpoint import read_config
 
-    data = read_config(arg).get("data") or {}
+    data = read_config(existing_checkpoint(arg)).get("data") or {}
     return data["suite_version"] if "suite_version" in data else "v0"
