@@ -1,7 +1,7 @@
 """Facts about the house a newcomer can check from the imports (docs/architecture.md).
 
 Floors, bottom up: the base modules (suite, files, signal, presets) < sim, data, models <
-policies < train, runtime < collect, eval, serving < cli, demo, reproduce. No module imports from a higher floor (a lazy
+policies < train, runtime < collect, eval, serving, robots < cli, demo, reproduce. No module imports from a higher floor (a lazy
 import inside a function counts too); models import only models; the runtime imports no torch,
 no simulator, no policy; the simulator never imports policies, models or training; the registry
 imports only config dataclasses; there is no import cycle; no source file is over 500 lines;
@@ -16,7 +16,7 @@ from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "fawam"
 FLOOR = {"sim": 1, "data": 1, "models": 1, "policies": 2, "train": 3, "runtime": 3, "collect": 4, "eval": 4,
-         "serving": 4, "cli": 5, "demo": 5, "reproduce": 5}
+         "serving": 4, "robots": 4, "cli": 5, "demo": 5, "reproduce": 5}
 ENTRY_POINTS = ("fawam", "fawam.__main__")   # `import fawam` registers the Gymnasium ids; `python -m fawam`
 
 

@@ -25,7 +25,7 @@ class FrankaConfig:
     # The task's box for wrist poses (world frame). The default is a cautious region in front of an
     # arm standing at the world origin, hand down (wrist angles near (0, 0, -pi/4) there).
     workspace_lo: tuple = (0.30, -0.25, 0.10, -0.6, -0.6, -math.pi)
-    workspace_hi: tuple = (0.70, 0.25, 0.60, 0.6, 0.6, math.pi)
+    workspace_hi: tuple = (0.70, 0.25, 0.75, 0.6, 0.6, math.pi)
     gains: ImpedanceGains = field(default_factory=ImpedanceGains)
     wrench_hz: float = WRENCH_HZ                 # the loop's rate: commands and wrench samples
     tare_samples: int = 60                       # free-air samples averaged at reset (0.5 s)

@@ -35,6 +35,7 @@ class LoopbackBusy(RuntimeError):
 
 def port_free(host: str = HOST, port: int = COMMAND_PORT) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # as franky-sim binds: TIME_WAIT is no owner
         try:
             s.bind((host, port))
         except OSError:
