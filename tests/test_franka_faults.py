@@ -163,3 +163,17 @@ def test_a_reflex_under_the_control_loop_is_a_logged_hold_then_the_end(tmp_path)
     assert end["event"] == "rollout_end" and end["status"]["fault"]["kind"] == "reflex"
     assert "cartesian_reflex" in end["status"]["fault"]["message"]
     assert out.summary["ticks"] < 240 and (tmp_path / "events.jsonl").exists()
+
+
+def test_the_dry_run_prints_the_first_chunk_and_the_limits_without_moving(capsys):
+    from fawam.cli import build_parser
+    from fawam.robots.franka.command import _dry_run
+
+    robot, fr, _ = make()
+    assert _dry_run(robot, Hold()) == 0
+    out = capsys.readouterr().out
+    assert "first chunk [30, 6]" in out and "workspace hi" in out and "max_force_n" in out
+    assert not fr.last.in_control and not fr.last.targets            # no motion was started
+    args = build_parser().parse_args(["run", "--robot", "franka", "--host", "h", "--policy", "ws://x:1",
+                                      "--dry-run", "--camera", "wrist=0"])
+    assert (args.host, args.dry_run, args.camera) == ("h", True, ["wrist=0"])

@@ -1,5 +1,5 @@
 """The `fawam` command line, the only argparse in the project: tasks, demo, collect, train, eval, reproduce,
-serve, viz.
+serve, run, viz.
 
 Each subcommand's options are the fields of its config dataclass (`add_options`): a field
 `max_episodes_per_task: int | None` is `--max-episodes-per-task N`, a bool `progress = True` is
@@ -155,6 +155,12 @@ def _cmd_serve(args) -> int:
     return run(options(ServeCommand, args))
 
 
+def _cmd_run(args) -> int:
+    from fawam.robots.franka.command import RunCommand, run
+
+    return run(options(RunCommand, args))
+
+
 def _cmd_export_lerobot(args) -> int:
     from fawam.data.lerobot_export import ExportLerobotCommand, export_lerobot
 
@@ -242,6 +248,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(s, serve_command.ServeCommand, set())
     s.set_defaults(func=_cmd_serve)
 
+    from fawam.robots.franka import command as run_command
+
+    s = sub.add_parser("run", help="a policy on a real robot (a Franka through franky-control) through the runtime; "
+                                   "--dry-run prints the first chunk without moving",
+                       description=run_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, run_command.RunCommand, set())
+    s.set_defaults(func=_cmd_run)
 
     from fawam.data import lerobot_export, lerobot_import
 

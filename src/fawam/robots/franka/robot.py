@@ -142,6 +142,16 @@ class FrankaRobot:
     def _S_T_K(self, state) -> np.ndarray:
         return self._S_T_F @ state.F_T_EE.matrix @ state.EE_T_K.matrix
 
+    def read_idle(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(wrist pose [6], raw wrench [6] or None) read without starting any motion (a dry run)."""
+        self.connect()
+        state = self.arm.state
+        got = self.wrench_source.read(state, self._S_T_K(state), self.time_s())
+        pose, raw = self.wrist_pose(state), None if got is None else got[1]
+        self._sample = WrenchSample(self.time_s(), np.zeros(6), np.zeros(6) if raw is None else raw,
+                                    np.concatenate([pose, np.zeros(6)]))   # what observe() reads
+        return pose, raw
+
     # ---- episode ---------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> dict:
         """Hold the measured pose under the impedance, tare the wrench; the first sample is the tared reading."""
