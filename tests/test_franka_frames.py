@@ -52,3 +52,13 @@ def test_config_defaults_are_the_simulator_impedance_and_bad_values_are_named():
         FrankaConfig(workspace_lo=(0, 0, 1, 0, 0, 0), workspace_hi=(1, 1, 0.5, 1, 1, 1)).validate()
     with pytest.raises(ValueError, match="realtime"):
         FrankaConfig(realtime="sometimes").validate()
+
+
+def test_an_opencv_camera_without_opencv_says_what_to_install(monkeypatch):
+    import sys
+
+    from fawam.robots.franka.camera import OpenCVCamera
+
+    monkeypatch.setitem(sys.modules, "cv2", None)                # as if OpenCV were not installed
+    with pytest.raises(ImportError, match="opencv-python-headless"):
+        OpenCVCamera("wrist", 0, (224, 224))
