@@ -84,7 +84,7 @@ def test_a_square_of_targets_is_tracked(robot):
     assert out.summary["error"] is None and not out.summary["status"]["fault"]
     assert out.summary["chunks"]["applied"] >= 6
     meas = out.trace["proprio"][:, :3]
-    extent = meas.max(axis=0) - meas.min(axis=0)
+    extent = np.nanmax(meas, axis=0) - np.nanmin(meas, axis=0)   # NaN rows: ticks without a new state
     # It went round. At the default 600 N/m the simulated FR3's joint friction (franky-sim's MuJoCo
     # model: frictionloss up to 1.1 N m) leaves corners 5-20 mm short: bounds, not a tuning target.
     assert extent[0] > 0.015 and extent[1] > 0.015
@@ -103,7 +103,7 @@ def test_a_hung_policy_leaves_the_arm_held_and_logged(robot):
     assert out.summary["error"]["reason"] == "policy_hung"
     assert _events(out, "safety", "no_chunk") and _events(out, "chunk_deadline")
     last = out.trace["proprio"][-30:, :3]
-    assert np.ptp(last, axis=0).max() < 0.002                    # still, where it was held
+    assert (np.nanmax(last, axis=0) - np.nanmin(last, axis=0)).max() < 0.002   # still, where it was held
     assert out.summary["ticks"] < 10 * 120
 
 
