@@ -26,7 +26,7 @@ from fawam.collect.interventions import DEFAULT_ROOT as INTERVENTIONS_ROOT
 from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED,
                            INTERVENTION_PERTURBED_EPISODES, get_preset)
 from fawam.sim.experts import EXPERT_MODES
-from fawam.suite import TASK_NAMES
+from fawam.suite import DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES
 
 
 def _help(text: str, **more) -> dict:
@@ -49,6 +49,9 @@ class CollectCommand:
         "env seed of episode 0 (default 0; with --interventions presets.INTERVENTION_FIRST_SEED)"))
     workers: int = field(default=2, metadata=_help("worker processes"))
     mode: str = field(default="privileged", metadata=_help("scripted expert mode", choices=EXPERT_MODES))
+    suite_version: str | None = field(default=None, metadata=_help(
+        f"the suite: v1 (the FR3 arm) or v0 (the floating tool); default {DEFAULT_SUITE_VERSION} (interventions: "
+        "the policy's training suite)", choices=SUITE_VERSIONS))
     image_width: int = field(default=128, metadata=_help("camera image width in pixels"))
     image_height: int = field(default=96, metadata=_help("camera image height in pixels"))
     perturbation: bool = field(default=False, metadata=_help("apply the task's mid-episode perturbation"))
@@ -101,11 +104,13 @@ def _each_task(tasks, collect_task) -> dict[str, dict]:
 def _demos(cmd: CollectCommand) -> dict[str, dict]:
     if cmd.preset:
         return demos.collect_preset(cmd.preset, cmd.tasks, cmd.root, workers=cmd.workers, progress=cmd.progress,
-                                    mode=cmd.mode, repair=cmd.repair, action_noise_m=cmd.action_noise_m)
+                                    mode=cmd.mode, repair=cmd.repair, action_noise_m=cmd.action_noise_m,
+                                    suite_version=cmd.suite_version or DEFAULT_SUITE_VERSION)
     return _each_task(cmd.tasks, lambda task: demos.collect(
         task, cmd.episodes, cmd.root, workers=cmd.workers, first_seed=cmd.first_seed or 0, mode=cmd.mode,
         image_width=cmd.image_width, image_height=cmd.image_height, perturbation=cmd.perturbation,
-        progress=cmd.progress, repair=cmd.repair, action_noise_m=cmd.action_noise_m))
+        progress=cmd.progress, repair=cmd.repair, action_noise_m=cmd.action_noise_m,
+        suite_version=cmd.suite_version or DEFAULT_SUITE_VERSION))
 
 
 def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, dict]:
@@ -117,7 +122,8 @@ def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, di
     return _each_task(cmd.tasks or TASK_NAMES, lambda task: interventions.collect_interventions(
         task, episodes, iv.intervention_root, policy=iv.policy, workers=cmd.workers, first_seed=first_seed,
         perturbation=cmd.perturbation, images=iv.images, image_width=cmd.image_width,
-        image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair, perturbed_episodes=perturbed))
+        image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair, perturbed_episodes=perturbed,
+        suite_version=cmd.suite_version))
 
 
 def _report(summaries: dict, cmd: CollectCommand, fmt) -> int:

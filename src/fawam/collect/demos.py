@@ -19,6 +19,7 @@ from fawam.presets import COLLECT_PRESETS, get_preset
 from fawam.sim import TASK_NAMES
 from fawam.sim.experts import EXPERT_MODES
 from fawam.sim.rollout import expert_seed  # imports no mujoco: the parent never does
+from fawam.suite import DEFAULT_SUITE_VERSION
 
 DEFAULT_ROOT = "data/demos"
 ACTION_NOISE_TAU_S = 0.5   # correlation time of the injected noise: drifts, not jitter
@@ -37,18 +38,20 @@ class DemoJob:
     perturbation: bool
     provenance: dict
     action_noise_m: float = 0.0     # DART: std of the OU offset on the executed position (0: none)
+    suite_version: str = DEFAULT_SUITE_VERSION
 
     def make_env(self):
         from fawam.sim import make_env
 
         return make_env(self.task, image_width=self.image_width, image_height=self.image_height,
-                        perturbation=self.perturbation, run_on=True)
+                        perturbation=self.perturbation, run_on=True, suite_version=self.suite_version)
 
     def run_episode(self, env, index: int) -> dict:
         return collect_demo_episode(env, self, index)
 
     def expected_meta(self, index: int) -> dict:
         return {"seed": self.first_seed + index, "expert_mode": self.mode, "perturbation": self.perturbation,
+                "suite_version": self.suite_version,
                 "image_size": {"width": self.image_width, "height": self.image_height},
                 **({"action_noise_m": self.action_noise_m} if self.action_noise_m else {})}  # older stores: none
 
@@ -87,7 +90,7 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
 def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2, first_seed: int = 0,
             mode: str = "privileged", image_width: int = 128, image_height: int = 96,
             perturbation: bool = False, progress: bool = True, repair: bool = False,
-            action_noise_m: float = 0.0) -> dict:
+            action_noise_m: float = 0.0, suite_version: str = DEFAULT_SUITE_VERSION) -> dict:
     """Collect demonstrations 0..episodes-1 of `task` under `root`, skipping complete ones
     (`repair`: damaged ones are removed and collected again)."""
     from fawam.data.store import provenance
@@ -100,20 +103,20 @@ def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2,
     if not 0.0 <= action_noise_m <= 0.02:
         raise ValueError(f"action_noise_m={action_noise_m} outside [0, 0.02] m")
     job = DemoJob(task, str(root), first_seed, mode, image_width, image_height, perturbation, provenance(),
-                  action_noise_m)
+                  action_noise_m, suite_version)
     return collect_episodes(job, episodes, workers, progress=progress, fmt=format_summary, repair=repair)
 
 
 def collect_preset(preset: str, tasks=None, root: str | os.PathLike = DEFAULT_ROOT, workers: int = 2,
                    progress: bool = True, mode: str = "privileged", repair: bool = False,
-                   action_noise_m: float = 0.0) -> dict[str, dict]:
+                   action_noise_m: float = 0.0, suite_version: str = DEFAULT_SUITE_VERSION) -> dict[str, dict]:
     """Collect the demonstrations of a COLLECT_PRESETS entry for `tasks` (default: every task)."""
     p = get_preset(COLLECT_PRESETS, preset)
     out = {}
     for task in (tasks or TASK_NAMES):
         out[task] = collect(task, p.demos_per_task, root, workers=workers, first_seed=p.first_seed, mode=mode,
                             image_width=p.image_width, image_height=p.image_height, progress=progress,
-                            repair=repair, action_noise_m=action_noise_m)
+                            repair=repair, action_noise_m=action_noise_m, suite_version=suite_version)
         if out[task]["interrupted"]:
             break
     return out

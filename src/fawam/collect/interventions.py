@@ -46,6 +46,7 @@ import numpy as np
 
 from fawam.collect.pool import collect_episodes, summary_notes
 from fawam.presets import INTERVENTION_FIRST_SEED
+from fawam.suite import DEFAULT_SUITE_VERSION
 
 DEFAULT_ROOT = "data/interventions"
 
@@ -146,7 +147,8 @@ class _Envs:
         if perturbed not in self.envs:
             j = self.job
             self.envs[perturbed] = make_env(j.task, render=j.images, image_width=j.image_width,
-                                            image_height=j.image_height, perturbation=perturbed)
+                                            image_height=j.image_height, perturbation=perturbed,
+                                            suite_version=j.suite_version)
         return self.envs[perturbed]
 
     def close(self) -> None:
@@ -165,6 +167,7 @@ class InterventionJob:
     image_width: int
     image_height: int
     provenance: dict
+    suite_version: str = DEFAULT_SUITE_VERSION
 
     def perturbed(self, index: int) -> bool:
         return self.perturbed_from is not None and index >= self.perturbed_from
@@ -177,7 +180,7 @@ class InterventionJob:
 
     def expected_meta(self, index: int) -> dict:
         return {"kind": "intervention", "seed": self.first_seed + index, "policy": self.policy,
-                "perturbation": self.perturbed(index)}
+                "perturbation": self.perturbed(index), "suite_version": self.suite_version}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {"policy": self.policy,
@@ -224,14 +227,16 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
                           policy: str = "scripted:noisy", workers: int = 1, first_seed: int = INTERVENTION_FIRST_SEED,
                           perturbation: bool = False, images: bool | None = None, image_width: int = 128,
                           image_height: int = 96, progress: bool = True, repair: bool = False,
-                          perturbed_episodes: int = 0) -> dict:
+                          perturbed_episodes: int = 0, suite_version: str | None = None) -> dict:
     """Collect intervention episodes 0..episodes + perturbed_episodes - 1 of `task` under `root`,
     skipping complete ones (`repair`: damaged ones are removed and collected again): the first
     `episodes` under nominal conditions (all perturbed with `perturbation`), the
     `perturbed_episodes` after them under the task's mid-episode perturbation. `images` defaults
-    to what the policy needs (a checkpoint reads them, a scripted policy not)."""
+    to what the policy needs (a checkpoint reads them, a scripted policy not). `suite_version`
+    defaults to the policy's training suite (a scripted policy: the default suite); a checkpoint
+    runs only in the suite it was trained on."""
     from fawam.data.store import provenance
-    from fawam.policies.load import parse_policy_spec, policy_image_size
+    from fawam.policies.load import parse_policy_spec, policy_image_size, policy_suite_version
     from fawam.sim import TASKS
 
     if task not in TASKS:
@@ -243,9 +248,14 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
         images = True
     if episodes < 0 or perturbed_episodes < 0:
         raise ValueError(f"episodes ({episodes}) and perturbed_episodes ({perturbed_episodes}) must be >= 0")
+    trained = policy_suite_version(policy)
+    suite_version = suite_version or trained or DEFAULT_SUITE_VERSION
+    if trained is not None and suite_version != trained:
+        raise ValueError(f"the policy {policy} was trained on suite {trained}: its interventions run there, "
+                         f"not on {suite_version}")
     perturbed_from = 0 if perturbation else (episodes if perturbed_episodes else None)
     job = InterventionJob(task, str(root), policy, first_seed, perturbed_from, bool(images), image_width,
-                          image_height, provenance())
+                          image_height, provenance(), suite_version)
     return collect_episodes(job, episodes + perturbed_episodes, workers, progress=progress,
                             desc=f"{task} interventions", fmt=format_summary, repair=repair)
 

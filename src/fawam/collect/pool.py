@@ -42,6 +42,7 @@ import traceback
 from pathlib import Path
 
 from fawam.data.store import EpisodeCorruptError, EpisodeExistsError, EpisodeStore, episode_index, read_meta
+from fawam.data.windows import episode_suite_version
 
 
 class StoreNotWritableError(ValueError):
@@ -104,6 +105,8 @@ def _check_existing(store: EpisodeStore, job, done: set[int]) -> None:
         have = {k: m.get(k) for k in want}
         if "perturbation" in want:
             have["perturbation"] = (m.get("sim_config") or {}).get("perturbation")
+        if "suite_version" in want:
+            have["suite_version"] = episode_suite_version(m)
         if have != want:
             raise ValueError(f"{store.path(job.task, i)} was collected with {have}, this collection asks for {want}; "
                              f"use another root or matching settings")

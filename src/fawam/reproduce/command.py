@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Literal
 
 from fawam.sim.experts import EXPERT_MODES
-from fawam.suite import TASK_NAMES
+from fawam.suite import DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES
 
 
 def _help(text: str, **more) -> dict:
@@ -48,6 +48,8 @@ class ReproduceCommand:
         "the demonstrating scripted expert (fawam collect --mode)", choices=EXPERT_MODES))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
         "these tasks only, for every step (default: all four)", choices=TASK_NAMES))
+    suite_version: str = field(default=DEFAULT_SUITE_VERSION, metadata=_help(
+        "the suite every step runs on: v1 (the FR3 arm) or v0 (the floating tool)", choices=SUITE_VERSIONS))
     trials: int = field(default=20, metadata=_help("evaluation episodes per task and row (the paper: 20)"))
     perturb_trials: int = field(default=5, metadata=_help("perturbed episodes per task and row (the paper: 5)"))
     workers: int = field(default=2, metadata=_help("worker processes for collection and evaluation"))

@@ -91,7 +91,7 @@ def _collect(step: Step, ctx: Context) -> dict:
 
     c = ctx.cmd
     return _check_collected(collect_preset(c.preset, ctx.tasks, ctx.paths["demos"], workers=c.workers,
-                                           progress=c.progress, mode=c.mode))
+                                           progress=c.progress, mode=c.mode, suite_version=c.suite_version))
 
 
 def _interventions_policy(step: Step, ctx: Context) -> str:
@@ -117,7 +117,8 @@ def _interventions(step: Step, ctx: Context) -> dict:
     n, n_perturbed = _intervention_counts(c.preset)
     root, policy = interventions_root(c.out_dir, step.spec), _interventions_policy(step, ctx)
     out = {t: collect_interventions(t, n, root, policy=policy, workers=c.workers, first_seed=INTERVENTION_FIRST_SEED,
-                                    progress=c.progress, perturbed_episodes=n_perturbed) for t in ctx.tasks}
+                                    progress=c.progress, perturbed_episodes=n_perturbed,
+                                    suite_version=c.suite_version) for t in ctx.tasks}
     result = _check_collected(out)
     result["with_interventions"] = sum(s["with_interventions"] for s in out.values())
     return result
@@ -221,6 +222,7 @@ def eval_command(step: Step, ctx: Context, out: Path | None = None):
     return EvalCommand(policy=policy, corrector=str(ctx.final(s.corrector)) if s.corrector else None,
                        corrector_hz=s.corrector_hz, tasks=tuple(s.tasks), trials=s.trials,
                        perturbation=s.perturbation, tau=s.tau, latency_aware=s.latency_aware, workers=c.workers,
+                       suite_version=c.suite_version,
                        out=str(out or eval_dir(step, ctx)), progress=c.progress)
 
 

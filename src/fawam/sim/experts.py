@@ -52,6 +52,14 @@ def measured_force_world(obs: dict) -> np.ndarray:
     return rotation_matrix(pose[3:]) @ obs["wrench"][-1, :3].astype(np.float64)
 
 
+def settled_near(obs: dict, goal_m: np.ndarray, within_m: float = 0.025, still_m_s: float = 0.005) -> bool:
+    """The wrist has come to rest near `goal_m` (world position): how an expert tells that a move
+    has arrived. Not its distance alone: an arm's joint friction can hold the wrist millimetres
+    short of its target (suite v1), where a floating tool (v0) reaches it exactly."""
+    proprio = np.asarray(obs["proprio"], dtype=np.float64)
+    return bool(np.linalg.norm(proprio[6:9]) < still_m_s and np.linalg.norm(proprio[:3] - goal_m[:3]) < within_m)
+
+
 class PressRegulator:
     """Depth of the target below the estimated surface, along its normal.
 

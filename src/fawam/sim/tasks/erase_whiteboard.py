@@ -12,7 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, PressRegulator, measured_force_world
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import WRENCH_HZ
 
@@ -212,11 +212,10 @@ class EraseWhiteboardExpert(Expert):
             if self.approach_p is None:
                 self.approach_p = cur.copy()
             # The planned point walks to above the lane's start at most 4 mm a step (12 cm/s); the
-            # eraser follows it. Arrived: the plan is there and the eraser within 1 cm of it (an
-            # arm's joint friction can hold it millimetres short).
+            # eraser follows it. Arrived: the plan is there and the wrist at rest near it.
             goal = np.array([target_xy[0], target_xy[1], self.clearance_m])
             self.approach_p += np.clip(goal - self.approach_p, -0.004, 0.004)
-            if np.linalg.norm(self.approach_p - goal) < 1e-9 and np.linalg.norm(cur - goal) < 0.01:
+            if np.linalg.norm(self.approach_p - goal) < 1e-9 and settled_near(obs, obs["proprio"][:3] + R @ (goal - cur)):
                 self.phase = "descend"
             self.depth_m = -self.approach_p[2]
             p = target_xy

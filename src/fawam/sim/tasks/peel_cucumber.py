@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, PressRegulator, measured_force_world
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import WRENCH_HZ
 
@@ -208,7 +208,7 @@ class PeelCucumberExpert(Expert):
             n = np.linalg.norm(step)
             lim = self.approach_speed_m_s * dt
             self.target = goal if n <= lim else self.target + step * (lim / n)
-            if n <= lim and np.linalg.norm(obs["proprio"][:3] - goal) < 0.003:
+            if n <= lim and settled_near(obs, goal):
                 self.phase = "descend"
         elif self.phase == "descend":
             self.depth_m, touching = self.press.descend(self.depth_m, f_n, self.descent_speed_m_s, self.touch_n)

@@ -46,7 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, measured_force_world
+from fawam.sim.experts import Expert, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
@@ -350,6 +350,7 @@ class PivotBoxExpert(Expert):
         self.theta = 0.0
         self.depth = -(self.start[0] - self.r - (self.pivot[0] + self.L))   # negative: short of the face
         self.still_t = 0.0
+        self.height_trim = 0.0   # m along the end face, from the measured finger (see act)
 
     def _finger_goal(self) -> np.ndarray:
         p = self.pivot + rot_xz(self.theta, np.array([self.L + self.r - self.depth, self.contact_height_m]))
@@ -401,10 +402,7 @@ class PivotBoxExpert(Expert):
                 self.phase = "descend"
         elif self.phase == "descend":
             goal = np.array([self.start[0], self.y, self.start[1] + FINGER_DROP_M])
-            # Arrived: the target is there and the wrist has settled (an arm's joint friction can
-            # hold it a few millimetres short, so its distance is no test).
-            settled = np.linalg.norm(obs["proprio"][6:9]) < 0.005 and np.linalg.norm(obs["proprio"][:3] - goal) < 0.025
-            if self._move_to(goal, self.approach_speed_m_s) and settled:
+            if self._move_to(goal, self.approach_speed_m_s) and settled_near(obs, goal):
                 self.phase = "push"
         elif self.phase in ("push", "pivot"):
             late = self.phase == "pivot" and self._box_theta(env) > self.drop_from_rad
@@ -443,7 +441,15 @@ class PivotBoxExpert(Expert):
                 if ahead_ok:
                     self.theta = min(self.theta + self.rate_rad_s * dt, np.pi / 2)
             if self.phase in ("push", "pivot"):
-                self.target = self._finger_goal()
+                # While pushing the lying box, hold the finger's height from its measured pose
+                # (proprio): an arm's joint friction lets the wrist drift a centimetre or more off
+                # its target in a 15 N push (v1), and a finger that climbs the end face rides over
+                # the box's top. The trim is then kept while the box pivots.
+                goal = self._finger_goal()
+                if self.phase == "push":
+                    err = float(goal[2] - obs["proprio"][2])
+                    self.height_trim = float(np.clip(self.height_trim + 0.3 * err, -0.02, 0.02))
+                self.target = goal + np.array([0.0, 0.0, self.height_trim])
         else:   # release: lift straight up, then back
             self._move_to(self.target + np.array([0.01, 0.0, 0.03]), 0.1)
         return np.array([self.target[0], self.target[1], self.target[2], 0.0, 0.0, 0.0])

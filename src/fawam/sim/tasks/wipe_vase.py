@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, PressRegulator, measured_force_world
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import WRENCH_HZ, rotation_angles
 
@@ -293,7 +293,7 @@ class WipeVaseExpert(Expert):
             lin, rot = np.linalg.norm(step[:3]), np.linalg.norm(step[3:])
             k = min(1.0, self.approach_speed_m_s * dt / max(lin, 1e-9), self.approach_rot_rad_s * dt / max(rot, 1e-9))
             self.pose = self.pose + k * step
-            if k >= 1.0 and np.linalg.norm(obs["proprio"][:3] - goal[:3]) < 0.003:
+            if k >= 1.0 and settled_near(obs, goal):
                 self.phase = "descend"
             return self.pose.copy()
         if self.phase == "descend":
