@@ -40,8 +40,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import mujoco
 import numpy as np
+from scipy.linalg import lapack
 
 from fawam.sim.robot import ImpedanceGains, ToolSpec
 from fawam.suite import rotation_matrix
@@ -145,10 +148,11 @@ def fr3_xml(tool: ToolSpec) -> tuple[str, str, str]:
 def rotation_error(m: np.ndarray) -> np.ndarray:
     """[3] rotation vector (angle x axis) of a rotation matrix `m` (R_target R^T), in closed form:
     evaluated every physics step, where scipy's general conversion costs more than the rest."""
-    s = 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])   # sin(angle) x axis
-    sin_a = float(np.sqrt(s @ s))
-    angle = np.arctan2(sin_a, 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0))
-    return s if sin_a < 1e-9 else s * (angle / sin_a)
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    x, y, z = 0.5 * (h - f), 0.5 * (c - g), 0.5 * (d - b)                    # sin(angle) x axis
+    sin_a = math.sqrt(x * x + y * y + z * z)
+    k = 1.0 if sin_a < 1e-9 else math.atan2(sin_a, 0.5 * (a + e + i - 1.0)) / sin_a
+    return np.array([k * x, k * y, k * z])
 
 
 def euler_xyz(r: np.ndarray) -> np.ndarray:
@@ -203,13 +207,13 @@ class CartesianImpedance:
         tau = J.T @ (self.K * e - self.D * (J @ qd))
         # Nullspace posture, projected by N = I - J^T (J J^T)^-1 J so that it does not move the wrist.
         v = self.k_ns * (self.q_rest - d.qpos[self._q]) - self.d_ns * qd
-        tau += v - J.T @ np.linalg.solve(J @ J.T + self._eps, J @ v)
+        tau += v - J.T @ lapack.dposv(J @ J.T + self._eps, J @ v)[1]          # (J J^T) SPD: Cholesky
         # Compensation from the nominal model with the configured payload.
         tau += d.qfrc_bias[self._dof]
         if self.payload_error_kg != 0.0:
             mujoco.mj_jac(m, d, self._jcom, None, d.subtree_com[self.tool_body], self.tool_body)
             tau -= self._jcom[2, self._dof] * (self.payload_error_kg * 9.81)
-        return np.clip(tau, -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
+        return np.minimum(np.maximum(tau, -TORQUE_LIMIT_NM), TORQUE_LIMIT_NM)
 
     def apply(self) -> None:
         self.data.ctrl[self._act] = self.torques()
