@@ -1,0 +1,124 @@
+"""Suite v1: the FR3 arm holds the tool, and a commanded pose is no longer a force."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import fawam  # noqa: F401  (registers the ids)
+from fawam.eval.config import EvalCommand, with_suite_version
+from fawam.sim import make_env
+from fawam.sim.config import SimConfig
+from fawam.sim.fr3 import TORQUE_LIMIT_NM, rotation_error, solve_ik
+from fawam.suite import rotation_matrix
+
+NO_HIDDEN = {"payload_error_kg": 0.0, "grip_offset_m": 0.0, **{f"friction_scale_{i}": 1.0 for i in range(1, 8)}}
+
+
+def hidden(**changes):
+    return {"hidden": {**NO_HIDDEN, **changes}}
+
+
+def test_the_default_suite_is_the_arm_and_v0_is_the_floating_tool():
+    v1, v0 = gym.make("fawam/PeelCucumber-v1", render=False).unwrapped, gym.make("fawam/PeelCucumber-v0", render=False).unwrapped
+    assert v1.suite_version == "v1" and v1.arm is not None and make_env("peel_cucumber", render=False).arm is not None
+    assert v0.suite_version == "v0" and v0.arm is None
+    assert make_env("fawam/PeelCucumber-v0", render=False).arm is None
+
+
+def test_every_task_starts_at_its_home_pose_on_the_arm():
+    for task in ("erase_whiteboard", "peel_cucumber", "pivot_box", "wipe_vase"):
+        env = make_env(task, render=False)
+        env.reset(seed=0, options=hidden())
+        assert np.abs(env.tool_pose() - env.home_pose).max() < 5e-4, task
+
+
+def test_v1_draws_the_same_visible_variation_as_v0_and_records_its_hidden_one():
+    infos = {v: make_env("wipe_vase", render=False, suite_version=v).reset(seed=7)[1] for v in ("v0", "v1")}
+    assert infos["v0"]["variation"] == infos["v1"]["variation"] and infos["v0"]["hidden"] == {}
+    h = infos["v1"]["hidden"]
+    assert set(h) == {"payload_error_kg", "grip_offset_m", *(f"friction_scale_{i}" for i in range(1, 8))}
+    assert -0.15 <= h["payload_error_kg"] <= 0.15 and -0.012 <= h["grip_offset_m"] <= 0.012
+
+
+def test_hidden_variation_is_checked():
+    env = make_env("erase_whiteboard", render=False)
+    with pytest.raises(ValueError, match="payload_error_kg"):
+        env.reset(seed=0, options=hidden(payload_error_kg=0.5))
+    with pytest.raises(ValueError, match="unknown variation"):
+        env.reset(seed=0, options={"hidden": {"stiction": 1.0}})
+    with pytest.raises(ValueError, match="needs suite v1"):
+        make_env("erase_whiteboard", render=False, suite_version="v0").reset(seed=0, options=hidden())
+    with pytest.raises(ValueError, match="suite_version"):
+        SimConfig(suite_version="v2").validate()
+
+
+def test_joint_friction_holds_the_wrist_short_of_a_small_move_where_the_floating_tool_arrives():
+    step = np.array([0.003, 0.0, -0.003, 0.0, 0.0, 0.0])
+    errors = {}
+    for version, options in (("v0", None), ("v1", hidden(**{f"friction_scale_{i}": 1.5 for i in range(1, 8)}))):
+        env = make_env("erase_whiteboard", render=False, suite_version=version)
+        env.reset(seed=1, options=options)
+        target = env.home_pose + step
+        for _ in range(60):
+            env.step(target)
+        errors[version] = np.linalg.norm(env.tool_pose()[:3] - target[:3])
+    assert errors["v0"] < 2e-4 and errors["v1"] > 1e-3
+
+
+def test_the_compensation_knows_only_the_configured_payload():
+    """A tool heavier than configured by dm leaves exactly dm g at its centre of mass uncompensated."""
+    env = make_env("erase_whiteboard", render=False)
+    env.reset(seed=0, options=hidden())
+    m, d, arm = env.model, env.data, env.arm
+    mujoco.mj_step1(m, d)
+    nominal = arm.torques()
+    arm.payload_error_kg = 0.1
+    heavier = arm.torques()
+    jac = np.zeros((3, m.nv))
+    mujoco.mj_jac(m, d, jac, None, d.subtree_com[arm.tool_body], arm.tool_body)
+    np.testing.assert_allclose(nominal - heavier, jac[2, :7] * 0.1 * 9.81, atol=1e-9)
+
+
+def test_the_tool_seated_further_out_reaches_further_below_the_sensor():
+    env = make_env("peel_cucumber", render=False)
+    env.reset(seed=0, options=hidden(grip_offset_m=0.01))
+    np.testing.assert_allclose(env.tool_pose(), env.home_pose, atol=5e-4)   # the sensor face is where it was
+    blade = env.tool_point_world([0.0, 0.0, -0.05])
+    assert blade[2] == pytest.approx(env.home_pose[2] - 0.06, abs=5e-4)
+
+
+def test_torques_stay_within_the_joint_limits_for_a_far_target():
+    env = make_env("erase_whiteboard", render=False)
+    env.reset(seed=0, options=hidden())
+    env.arm.set_target(env.home_pose + np.array([0.25, 0.2, -0.2, 0.5, 0.5, 0.5]))
+    mujoco.mj_step1(env.model, env.data)
+    tau = env.arm.torques()
+    assert np.all(np.abs(tau) <= TORQUE_LIMIT_NM + 1e-12) and np.any(np.abs(tau) == TORQUE_LIMIT_NM)
+
+
+def test_ik_reaches_a_pose_and_refuses_one_out_of_reach():
+    env = make_env("erase_whiteboard", render=False)
+    pose = np.array([0.1, -0.1, 0.2, 0.1, -0.2, 0.3])
+    q = solve_ik(env.model, pose)
+    d = mujoco.MjData(env.model)
+    d.qpos[:7] = q
+    mujoco.mj_kinematics(env.model, d)
+    site = env.model.site("ft_site").id
+    np.testing.assert_allclose(d.site_xpos[site], pose[:3], atol=1e-4)
+    assert np.linalg.norm(rotation_error(rotation_matrix(pose[3:]) @ d.site_xmat[site].reshape(3, 3).T)) < 1e-3
+    with pytest.raises(ValueError, match="no joint configuration"):
+        solve_ik(env.model, np.array([1.5, 0.0, 0.2, 0.0, 0.0, 0.0]))
+
+
+def test_a_checkpoint_is_evaluated_on_its_own_suite_unless_asked(monkeypatch):
+    import fawam.policies.load as load
+
+    monkeypatch.setattr(load, "policy_suite_version", lambda spec: "v0")
+    cmd = EvalCommand(policy="some/checkpoint")
+    assert with_suite_version(cmd).suite_version == "v0"
+    with pytest.raises(ValueError, match="trained on suite v0.*--other-suite"):
+        with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1"))
+    assert with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1", other_suite=True)).suite_version == "v1"
+    monkeypatch.setattr(load, "policy_suite_version", lambda spec: None)
+    assert with_suite_version(EvalCommand(policy="scripted:anchored")).suite_version == "v1"
