@@ -9,7 +9,8 @@ import fawam  # noqa: F401  (registers the ids)
 from fawam.eval.config import EvalCommand, with_suite_version
 from fawam.sim import make_env
 from fawam.sim.config import SimConfig
-from fawam.sim.fr3 import TORQUE_LIMIT_NM, rotation_error, solve_ik
+from fawam.sim.fr3 import TORQUE_LIMIT_NM, FR3Arm, rotation_error, solve_ik
+from fawam.sim.robot import FloatingTool
 from fawam.suite import rotation_matrix
 
 NO_HIDDEN = {"payload_error_kg": 0.0, "grip_offset_m": 0.0, **{f"friction_scale_{i}": 1.0 for i in range(1, 8)}}
@@ -21,9 +22,9 @@ def hidden(**changes):
 
 def test_the_default_suite_is_the_arm_and_v0_is_the_floating_tool():
     v1, v0 = gym.make("fawam/PeelCucumber-v1", render=False).unwrapped, gym.make("fawam/PeelCucumber-v0", render=False).unwrapped
-    assert v1.suite_version == "v1" and v1.arm is not None and make_env("peel_cucumber", render=False).arm is not None
-    assert v0.suite_version == "v0" and v0.arm is None
-    assert make_env("fawam/PeelCucumber-v0", render=False).arm is None
+    assert isinstance(v1.robot, FR3Arm) and isinstance(make_env("peel_cucumber", render=False).robot, FR3Arm)
+    assert isinstance(v0.robot, FloatingTool) and v0.suite_version == "v0"
+    assert isinstance(make_env("fawam/PeelCucumber-v0", render=False).robot, FloatingTool)
 
 
 def test_every_task_starts_at_its_home_pose_on_the_arm():
@@ -70,7 +71,7 @@ def test_the_compensation_knows_only_the_configured_payload():
     """A tool heavier than configured by dm leaves exactly dm g at its centre of mass uncompensated."""
     env = make_env("erase_whiteboard", render=False)
     env.reset(seed=0, options=hidden())
-    m, d, arm = env.model, env.data, env.arm
+    m, d, arm = env.model, env.data, env.robot.controller
     mujoco.mj_step1(m, d)
     nominal = arm.torques()
     arm.payload_error_kg = 0.1
@@ -91,9 +92,9 @@ def test_the_tool_seated_further_out_reaches_further_below_the_sensor():
 def test_torques_stay_within_the_joint_limits_for_a_far_target():
     env = make_env("erase_whiteboard", render=False)
     env.reset(seed=0, options=hidden())
-    env.arm.set_target(env.home_pose + np.array([0.25, 0.2, -0.2, 0.5, 0.5, 0.5]))
+    env.robot.command(env.home_pose + np.array([0.25, 0.2, -0.2, 0.5, 0.5, 0.5]))
     mujoco.mj_step1(env.model, env.data)
-    tau = env.arm.torques()
+    tau = env.robot.controller.torques()
     assert np.all(np.abs(tau) <= TORQUE_LIMIT_NM + 1e-12) and np.any(np.abs(tau) == TORQUE_LIMIT_NM)
 
 

@@ -8,12 +8,13 @@ perturbation, the per-tick task physics (erasing, peeling, ...) and the success 
 `reset(options={"variation": {...}})` sets variation fields inside the task's `variation_ranges`;
 `"out_of_distribution": True` widens them to its physical `variation_limits`, never further.
 
-Two robots (`SimConfig.suite_version`): v1, the default, is a Franka FR3 arm holding the tool
-behind the wrist F/T sensor, its Cartesian impedance realised as joint torques with joint friction
-and a payload the controller only knows as configured (fawam.sim.fr3); v0 is the floating tool
-under an ideal impedance (fawam.sim.robot), kept to reproduce earlier results. In v1 each episode
-also draws what a real cell varies and no camera sees (`hidden_ranges`, recorded as
-`info["hidden"]`; `options={"hidden": {...}}` sets fields inside those ranges).
+The robot is the suite version's (`SimConfig.suite_version`, `ROBOTS`): v1, the default, a Franka
+FR3 arm holding the tool behind the wrist F/T sensor, its Cartesian impedance realised as joint
+torques with joint friction and a payload the controller only knows as configured
+(fawam.sim.fr3.FR3Arm); v0 the floating tool under an ideal impedance (fawam.sim.robot.FloatingTool),
+kept to reproduce earlier results. Each episode also draws what a real cell varies and no camera
+sees (the robot's `hidden_ranges`, none in v0), recorded as `info["hidden"]`;
+`options={"hidden": {...}}` sets fields inside those ranges.
 
 Failure rules common to all tasks (a task adds its own, e.g. jammed or toppled):
   over_force    contact normal force above the task's limit at any wrench tick
@@ -35,16 +36,17 @@ import numpy as np
 from gymnasium import spaces
 
 from fawam.signal import Tare, WrenchFilter
-from fawam.sim import fr3
 from fawam.sim.config import SimConfig
+from fawam.sim.fr3 import FR3Arm
 from fawam.sim.inputs import check_variation, real_array
-from fawam.sim.robot import JOINTS, ToolSpec, lookat_xyaxes, robot_xml
+from fawam.sim.robot import FloatingTool, ToolSpec, lookat_xyaxes
 from fawam.sim.sensors import WrenchSensor
 from fawam.suite import (CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
-                         WRENCH_PER_CONTROL, rotation_angles, rotation_matrix)
+                         WRENCH_PER_CONTROL, rotation_matrix)
 
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
+ROBOTS = {"v1": FR3Arm, "v0": FloatingTool}    # suite version -> the robot holding the tool
 
 
 class ContactTaskEnv(gym.Env):
@@ -76,22 +78,6 @@ class ContactTaskEnv(gym.Env):
     home_pose = np.array([0.0, 0.0, 0.25, 0.0, 0.0, 0.0])
     scene_center = np.array([0.0, 0.0, 0.05])
     tool: ToolSpec
-    # Suite v1: what varies between real cells and episodes and no camera sees, drawn per episode.
-    # Pre-registered with their sources before any learned policy trained on v1 (a task adds its own):
-    #   payload_error_kg  the tool's real mass minus the payload configured in the robot: the F/T
-    #                     sensor with its adapter plates (ATI Mini45 92 g + about 50 g of plates)
-    #                     left out of the configured load, or a cable and clamp counted into it
-    #   grip_offset_m     the tool seated further out (+) or in (-) along its axis than nominal: a
-    #                     tool clamped in fingers or a quick-change holder seats within about a
-    #                     centimetre (issue 19 measured v0 with +-12 mm)
-    #   friction_scale_i  joint i's Coulomb/stiction torque over the FR3 model's (fawam.sim.fr3:
-    #                     Gaz et al.'s identified Panda friction is 0.48-2.3x it, joint by joint)
-    hidden_ranges: dict[str, tuple[float, float]] = {
-        "payload_error_kg": (-0.15, 0.15),
-        "grip_offset_m": (-0.012, 0.012),
-        **{f"friction_scale_{i}": (0.5, 1.5) for i in range(1, 8)},
-    }
-
     def scene_xml(self) -> str:
         """Worldbody XML of the task's objects (static or mocap bodies)."""
         raise NotImplementedError
@@ -155,28 +141,13 @@ class ContactTaskEnv(gym.Env):
         self.model = mujoco.MjModel.from_xml_string(self._build_xml())
         self.data = mujoco.MjData(self.model)
         self.suite_version = config.suite_version
-        self.arm: fr3.CartesianImpedance | None = None
-        if self.suite_version == "v1":
-            self.arm = fr3.CartesianImpedance(self.model, self.data, config.gains)
-            self.arm.q_rest = self._q_home = fr3.solve_ik(self.model, self.home_pose)
-            self._tool_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "tool")
-            self._nominal_friction = self.model.dof_frictionloss[self.arm.dadr].copy()
-            # The grip offset moves the tool body per episode: MuJoCo skips the pose of a body
-            # (and site) compiled as coincident with its parent, so mark both as not coincident.
-            self.model.body_sameframe[self._tool_body] = 0
+        self.robot = ROBOTS[self.suite_version](self.model, self.data, config.gains, self.home_pose)
+        self.hidden_ranges = self.robot.hidden_ranges
         self._tool_geoms = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, g)
                                      for g in self.tool.contact_geoms])
         if np.any(self._tool_geoms < 0):
             raise ValueError(f"{self.task_name}: tool contact geoms {self.tool.contact_geoms} not all in the model")
-        if self.arm is None:
-            joints = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in JOINTS]
-            self._joint_qpos, self._joint_dof = self.model.jnt_qposadr[joints], self.model.jnt_dofadr[joints]
-        self._grip_offset_m = 0.0
-        self._twist = np.zeros(6)
         self.hidden: dict[str, float] = {}
-        self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "ft_site")
-        if self.arm is not None:
-            self.model.site_sameframe[self._site] = 0
         self._renderer = None
         self._tick_contacts = None
         H, W = config.image_height, config.image_width
@@ -196,10 +167,8 @@ class ContactTaskEnv(gym.Env):
         self._needs_reset = True
 
     def _build_xml(self) -> str:
-        if self.config.suite_version == "v1":
-            body, actuators, sensors = fr3.fr3_xml(self.tool)
-        else:
-            body, actuators, sensors = robot_xml(self.tool, self.config.gains, self.workspace_lo, self.workspace_hi)
+        body, actuators, sensors = ROBOTS[self.config.suite_version].xml(self.tool, self.config.gains, self.workspace_lo,
+                                                                          self.workspace_hi)
         c = self.scene_center
         front_pos = c + np.array([0.0, -0.75, 0.45])
         top_pos = c + np.array([0.0, -0.05, 0.85])
@@ -239,35 +208,25 @@ class ContactTaskEnv(gym.Env):
 
     def tool_pose(self) -> np.ndarray:
         """[x, y, z, rx, ry, rz] of the wrist (world frame, XYZ hinge angles)."""
-        if self.arm is None:
-            return self.data.qpos[self._joint_qpos].copy()
-        return np.concatenate([self.data.site_xpos[self._site], fr3.euler_xyz(self.data.site_xmat[self._site].reshape(3, 3))])
+        return self.robot.pose()
 
     def tool_velocity(self) -> np.ndarray:
         """[6] wrist velocity: linear (world, m/s) and the rates of the XYZ hinge angles (rad/s)."""
-        if self.arm is None:
-            return self.data.qvel[self._joint_dof].copy()
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._site, self._twist, 0)
-        rx, ry = self.tool_pose()[3:5]
-        # omega = rx' e_x + ry' Rx e_y + rz' Rx Ry e_z (world frame), solved for the rates.
-        E = np.array([[1.0, 0.0, np.sin(ry)],
-                      [0.0, np.cos(rx), -np.sin(rx) * np.cos(ry)],
-                      [0.0, np.sin(rx), np.cos(rx) * np.cos(ry)]])
-        return np.concatenate([self._twist[3:], np.linalg.solve(E, self._twist[:3])])
+        return self.robot.velocity()
 
     def held_target(self) -> np.ndarray:
         """[6] the target wrist pose the impedance controller holds now."""
-        if self.arm is None:
-            return self.data.ctrl[:6].astype(np.float64).copy()
-        return np.concatenate([self.arm.target_pos, rotation_angles(self.arm.target_rot)])
+        return self.robot.held_target()
 
     def tool_rotation(self) -> np.ndarray:
         return rotation_matrix(self.tool_pose()[3:])
 
     def tool_point_world(self, p_tool: np.ndarray) -> np.ndarray:
-        """A point given in the wrist frame, in world coordinates."""
+        """A point of the tool, given in the wrist frame as the tool sits nominally, in world
+        coordinates: where it truly is, with the tool's seat in the grip (v1) applied."""
         pose = self.tool_pose()
-        return pose[:3] + rotation_matrix(pose[3:]) @ (np.asarray(p_tool) - np.array([0.0, 0.0, self._grip_offset_m]))
+        offset = np.array([0.0, 0.0, self.robot.grip_offset_m])
+        return pose[:3] + rotation_matrix(pose[3:]) @ (np.asarray(p_tool) - offset)
 
     def _gather_contacts(self) -> list[tuple[int, float, np.ndarray]]:
         """(other geom, normal force N, unit normal on the tool) for each tool contact now."""
@@ -327,13 +286,7 @@ class ContactTaskEnv(gym.Env):
 
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        if self.arm is None:
-            d.qpos[self._joint_qpos] = self.home_pose
-            d.ctrl[:] = self.home_pose
-        else:
-            self._apply_hidden(hidden)
-            d.qpos[self.arm.qadr] = self._q_home
-            self.arm.set_target(self.home_pose)
+        self.robot.reset(self.home_pose, hidden)
         self.hidden = hidden
         self.reset_task(variation)
         mujoco.mj_forward(m, d)
@@ -342,10 +295,10 @@ class ContactTaskEnv(gym.Env):
         self.tare = Tare()
         self.filter = WrenchFilter(cutoff_hz=self.config.filter_cutoff_hz, fs_hz=WRENCH_HZ)
         # Settle in free air, then tare over 0.1 s, as one does before a contact task.
-        self._physics(int(0.1 * PHYSICS_HZ))
+        self.robot.physics(int(0.1 * PHYSICS_HZ))
         raw = []
         for _ in range(int(0.1 * WRENCH_HZ)):
-            self._physics(STEPS_PER_WRENCH)
+            self.robot.physics(STEPS_PER_WRENCH)
             raw.append(self.sensor.read(self._physics_wrench()))
         self.tare.fit(np.array(raw))
         d.time = 0.0
@@ -363,37 +316,16 @@ class ContactTaskEnv(gym.Env):
         return self.observation(), self._info(action_clipped=False)
 
     def _draw_hidden(self, rng: np.random.Generator, given: dict | None) -> dict[str, float]:
-        """v1: the hidden cell variation, from its own stream after every v0 draw (so v0 episodes
-        stay bit for bit what they were), then the fields `options["hidden"]` sets."""
-        if self.config.suite_version != "v1":
+        """The robot's hidden cell variation, from its own stream after every other draw (so a
+        v0 episode, with none, is bit for bit what it was), then the fields `options["hidden"]` sets."""
+        if not self.hidden_ranges:
             if given:
-                raise ValueError(f"{self.task_name}: options['hidden'] needs suite v1 (this env is {self.config.suite_version})")
+                raise ValueError(f"{self.task_name}: options['hidden'] needs suite v1 (this env is {self.suite_version})")
             return {}
         hidden_rng = np.random.default_rng(int(rng.integers(2**31)))
         hidden = {k: float(hidden_rng.uniform(lo, hi)) for k, (lo, hi) in self.hidden_ranges.items()}
         hidden.update(check_variation(self.task_name, {"variation": given or {}}, self.hidden_ranges, {}))
         return hidden
-
-    def _apply_hidden(self, hidden: dict[str, float]) -> None:
-        """Set the arm's friction and payload error and the tool's seat in the grip (v1)."""
-        m = self.model
-        scale = np.array([hidden[f"friction_scale_{i}"] for i in range(1, 8)])
-        m.dof_frictionloss[self.arm.dadr] = self._nominal_friction * scale
-        self.arm.payload_error_kg = hidden["payload_error_kg"]
-        self._grip_offset_m = hidden["grip_offset_m"]
-        m.body_pos[self._tool_body] = [0.0, 0.0, -self._grip_offset_m]
-        m.site_pos[self._site] = [0.0, 0.0, self._grip_offset_m]   # the sensor face stays on the flange
-
-    def _physics(self, nstep: int) -> None:
-        """Run `nstep` physics steps; v1 evaluates the arm's torque controller before each."""
-        m, d = self.model, self.data
-        if self.arm is None:
-            mujoco.mj_step(m, d, nstep=nstep)
-            return
-        for _ in range(nstep):
-            mujoco.mj_step1(m, d)
-            self.arm.apply()
-            mujoco.mj_step2(m, d)
 
     def _physics_wrench(self) -> np.ndarray:
         """Environment-on-tool wrench in the sensor (wrist) frame, from MuJoCo's sensors."""
@@ -450,11 +382,8 @@ class ContactTaskEnv(gym.Env):
 
     def _advance(self, target: np.ndarray) -> dict:
         d = self.data
-        if self.arm is None:
-            d.ctrl[:] = target
-        else:
-            self.arm.set_target(target)
-        self._physics(STEPS_PER_WRENCH)
+        self.robot.command(target)
+        self.robot.physics(STEPS_PER_WRENCH)
         self.t_s = float(d.time)
         self._update_perturbation()
         raw = self.sensor.read(self._physics_wrench())

@@ -246,3 +246,84 @@ def solve_ik(model: mujoco.MjModel, pose: np.ndarray, q0: np.ndarray = READY_Q, 
         q = np.clip(q + dq + 0.05 * N @ (q0 - q), lo, hi)
     raise ValueError(f"FR3: no joint configuration reaches the wrist pose {np.round(pose, 4).tolist()} "
                      f"(residual {np.linalg.norm(e[:3]) * 1000:.1f} mm, {np.linalg.norm(e[3:]):.3f} rad)")
+
+
+class FR3Arm:
+    """Suite v1's robot in a compiled model: the FR3 under `CartesianImpedance`, with the episode's
+    hidden cell variation applied. The interface of `fawam.sim.robot.FloatingTool`."""
+
+    suite_version = "v1"
+    # What varies between real cells and episodes and no camera sees, drawn per episode.
+    # Pre-registered with their sources before any learned policy trained on v1 (docs/suite_v1.md):
+    #   payload_error_kg  the tool's real mass minus the payload configured in the robot: the F/T
+    #                     sensor with its adapter plates (ATI Mini45 92 g + about 50 g of plates)
+    #                     left out of the configured load, or a cable and clamp counted into it
+    #   grip_offset_m     the tool seated further out (+) or in (-) along its axis than nominal: a
+    #                     tool clamped in fingers or a quick-change holder seats within about a
+    #                     centimetre (issue 19 measured v0 with +-12 mm)
+    #   friction_scale_i  joint i's Coulomb/stiction torque over FRICTION_NM (Gaz et al.'s
+    #                     identified Panda friction is 0.48-2.3x it, joint by joint)
+    hidden_ranges: dict[str, tuple[float, float]] = {
+        "payload_error_kg": (-0.15, 0.15),
+        "grip_offset_m": (-0.012, 0.012),
+        **{f"friction_scale_{i}": (0.5, 1.5) for i in range(1, 8)},
+    }
+
+    @staticmethod
+    def xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo, workspace_hi) -> tuple[str, str, str]:
+        return fr3_xml(tool)
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, gains: ImpedanceGains, home_pose: np.ndarray):
+        self.model, self.data = model, data
+        self.controller = c = CartesianImpedance(model, data, gains)
+        c.q_rest = self.q_home = solve_ik(model, home_pose)
+        self.site, self.tool_body = c.site, c.tool_body
+        self._nominal_friction = model.dof_frictionloss[c.dadr].copy()
+        # The grip offset moves the tool body and the sensor site per episode: MuJoCo skips the
+        # pose of a body or site compiled as coincident with its parent, so mark both as not.
+        model.body_sameframe[self.tool_body] = 0
+        model.site_sameframe[self.site] = 0
+        self.grip_offset_m = 0.0
+        self._twist = np.zeros(6)
+
+    def reset(self, home_pose: np.ndarray, hidden: dict[str, float]) -> None:
+        """Apply the episode's hidden variation and place the arm at its home posture holding
+        `home_pose` (after mj_resetData)."""
+        m, c = self.model, self.controller
+        scale = np.array([hidden[f"friction_scale_{i}"] for i in range(1, 8)])
+        m.dof_frictionloss[c.dadr] = self._nominal_friction * scale
+        c.payload_error_kg = hidden["payload_error_kg"]
+        self.grip_offset_m = hidden["grip_offset_m"]
+        m.body_pos[self.tool_body] = [0.0, 0.0, -self.grip_offset_m]
+        m.site_pos[self.site] = [0.0, 0.0, self.grip_offset_m]     # the sensor face stays on the flange
+        self.data.qpos[c.qadr] = self.q_home
+        c.set_target(home_pose)
+
+    def command(self, target_pose: np.ndarray) -> None:
+        self.controller.set_target(target_pose)
+
+    def held_target(self) -> np.ndarray:
+        c = self.controller
+        return np.concatenate([c.target_pos, euler_xyz(c.target_rot)])
+
+    def physics(self, nstep: int) -> None:
+        """`nstep` physics steps, the torque controller evaluated before each."""
+        m, d, c = self.model, self.data, self.controller
+        for _ in range(nstep):
+            mujoco.mj_step1(m, d)
+            c.apply()
+            mujoco.mj_step2(m, d)
+
+    def pose(self) -> np.ndarray:
+        return np.concatenate([self.data.site_xpos[self.site], euler_xyz(self.data.site_xmat[self.site].reshape(3, 3))])
+
+    def velocity(self) -> np.ndarray:
+        """[6] linear velocity (world, m/s) and the rates of the XYZ hinge angles (rad/s), the
+        floating tool's joint velocities."""
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.site, self._twist, 0)
+        rx, ry = euler_xyz(self.data.site_xmat[self.site].reshape(3, 3))[:2]
+        # omega = rx' e_x + ry' Rx e_y + rz' Rx Ry e_z (world frame), solved for the rates.
+        E = np.array([[1.0, 0.0, np.sin(ry)],
+                      [0.0, np.cos(rx), -np.sin(rx) * np.cos(ry)],
+                      [0.0, np.sin(rx), np.cos(rx) * np.cos(ry)]])
+        return np.concatenate([self._twist[3:], np.linalg.solve(E, self._twist[:3])])

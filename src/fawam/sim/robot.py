@@ -1,4 +1,4 @@
-"""The robot of the suite: a floating 6-DoF tool under a Cartesian impedance controller.
+"""The robot of suite v0: a floating 6-DoF tool under an ideal Cartesian impedance controller.
 
 Three slide joints and three hinge joints carry a tool body; the F/T sensor site sits at the
 wrist (the joint-chain origin), the tool hangs below it. The chain origin is the world origin,
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 JOINTS = ("tool_x", "tool_y", "tool_z", "tool_rx", "tool_ry", "tool_rz")
@@ -99,3 +100,43 @@ def lookat_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> str:
     x = x / np.linalg.norm(x)
     y = np.cross(x, fwd)
     return " ".join(f"{v:.5f}" for v in np.concatenate([x, y]))
+
+
+class FloatingTool:
+    """Suite v0's robot in a compiled model: the joint positions are the wrist pose, the position
+    actuators' targets the held target pose. The interface every suite robot has (fawam.sim.env):
+    `xml`, `reset`, `command`, `held_target`, `physics`, `pose`, `velocity`, `hidden_ranges`,
+    `grip_offset_m`."""
+
+    suite_version = "v0"
+    hidden_ranges: dict[str, tuple[float, float]] = {}   # an ideal tool: nothing hidden varies
+    grip_offset_m = 0.0
+
+    @staticmethod
+    def xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo, workspace_hi) -> tuple[str, str, str]:
+        return robot_xml(tool, gains, workspace_lo, workspace_hi)
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, gains: ImpedanceGains, home_pose: np.ndarray):
+        self.model, self.data = model, data
+        joints = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in JOINTS]
+        self._qpos, self._dof = model.jnt_qposadr[joints], model.jnt_dofadr[joints]
+
+    def reset(self, home_pose: np.ndarray, hidden: dict[str, float]) -> None:
+        """Place the tool at `home_pose` holding it (after mj_resetData)."""
+        self.data.qpos[self._qpos] = home_pose
+        self.data.ctrl[:] = home_pose
+
+    def command(self, target_pose: np.ndarray) -> None:
+        self.data.ctrl[:] = target_pose
+
+    def held_target(self) -> np.ndarray:
+        return self.data.ctrl[:6].astype(np.float64).copy()
+
+    def physics(self, nstep: int) -> None:
+        mujoco.mj_step(self.model, self.data, nstep=nstep)
+
+    def pose(self) -> np.ndarray:
+        return self.data.qpos[self._qpos].copy()
+
+    def velocity(self) -> np.ndarray:
+        return self.data.qvel[self._dof].copy()
