@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
 
-from fawam.sim import TASK_NAMES, TASKS, env_class, make_env
+from fawam.sim import TASK_NAMES, TASKS, env_class, gym_id, make_env
 
 
 @pytest.fixture(scope="module")
@@ -176,5 +176,6 @@ print(json.dumps({"mujoco_at_import": mujoco_at_import, "ids": ids, "again": aga
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["mujoco_at_import"] is False
-    assert got["ids"] == got["again"] == sorted(v[3] for v in TASKS.values())
-    assert all(got["made"][v[3]] == sorted(make_env(t, render=False).variation_ranges) for t, v in TASKS.items())
+    assert got["ids"] == got["again"] == sorted(gym_id(t, v) for t in TASKS for v in ("v0", "v1"))
+    assert all(got["made"][gym_id(t, v)] == sorted(make_env(t, render=False).variation_ranges)
+               for t in TASKS for v in ("v0", "v1"))

@@ -18,15 +18,16 @@ from fawam.eval.video import predicted_wrench
 from fawam.files import to_jsonable
 from fawam.presets import EVAL_FIRST_SEED
 
-# The privileged expert as a 1 Hz chunk policy: Peel Cucumber succeeds in ~6 s of simulated
-# time, Pivot Box jams in ~2 s; neither renders, so an episode costs well under a second.
+# The privileged expert as a 1 Hz chunk policy on suite v0 (the floating tool): Peel Cucumber
+# succeeds in ~6 s of simulated time, Pivot Box jams in ~2 s; neither renders, so an episode costs
+# well under a second. What these tests state of evaluation records does not depend on the suite.
 TASKS = ("peel_cucumber", "pivot_box")
 TIMING = ("wall_s", "chunk_latency_s")   # wall-clock measurements: the only fields allowed to differ
 
 
 def _cmd(out, **kw) -> EvalCommand:
     return EvalCommand(**{"policy": "scripted:privileged", "tasks": TASKS, "trials": 2, "out": str(out),
-                          "progress": False, **kw})
+                          "progress": False, "suite_version": "v0", **kw})
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +215,7 @@ def test_predicted_wrench_is_the_active_chunks_row():
 
 def test_cli_eval_prints_the_table_and_names_a_missing_policy(tmp_path, capsys):
     assert main(["eval", "--policy", "scripted:privileged", "--tasks", "peel_cucumber", "--trials", "1",
-                 "--out", str(tmp_path), "--no-progress"]) == 0
+                 "--suite-version", "v0", "--out", str(tmp_path), "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "peel_cucumber" in out and "1/1" in out and "overall" in out
     assert main(["eval", "--tasks", "peel_cucumber", "--out", str(tmp_path / "x")]) == 2

@@ -54,7 +54,7 @@ class PressThenLift:
 
 def _rollout(policy_factory, time_limit_s=7.0, seed=3, config=None):
     """Per 30 Hz step of a recorded intervention episode: its streams and the true contact force at its ticks."""
-    env = make_env("peel_cucumber", render=False, time_limit_s=time_limit_s)
+    env = make_env("peel_cucumber", render=False, time_limit_s=time_limit_s, suite_version="v0")
     op = InterventionOperator(env, config, seed=operator_seed(seed))
     ep, _ = run_intervention_episode(env, policy_factory(env), seed, op, config=RuntimeConfig(chunk_len=1))
     f, force = ep["streams"]["frames"], ep["streams"]["wrench"]["contact_force_n"]

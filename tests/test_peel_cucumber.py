@@ -1,4 +1,5 @@
-"""Peel Cucumber: the peeling rule on constructed strokes."""
+"""Peel Cucumber: the peeling rule on constructed strokes (on suite v0, whose ideal impedance
+tracks the constructed depths exactly; the rule is the same code in v1)."""
 
 import numpy as np
 
@@ -24,21 +25,21 @@ def stroke(env, depth_m, speed_m_s, seconds):
 
 
 def test_a_stroke_in_the_force_band_peels_the_strip():
-    env = PeelCucumberEnv(render=False)
+    env = PeelCucumberEnv(render=False, suite_version="v0")
     env.reset(seed=0, options=LEVEL)
     info = stroke(env, depth_m=8.0 / env.press_stiffness_n_per_m, speed_m_s=0.04, seconds=8.0)
     assert info["success"] and info["progress"] == 1.0
 
 
 def test_a_stroke_above_the_skin_peels_nothing():
-    env = PeelCucumberEnv(render=False, time_limit_s=6.0)
+    env = PeelCucumberEnv(render=False, suite_version="v0", time_limit_s=6.0)
     env.reset(seed=0, options=LEVEL)
     info = stroke(env, depth_m=-0.001, speed_m_s=0.04, seconds=7.0)
     assert info["progress"] == 0.0 and not info["success"]
 
 
 def test_cutting_too_deep_jams_the_blade():
-    env = PeelCucumberEnv(render=False)
+    env = PeelCucumberEnv(render=False, suite_version="v0")
     env.reset(seed=0, options=LEVEL)
     info = stroke(env, depth_m=24.0 / env.press_stiffness_n_per_m, speed_m_s=0.04, seconds=6.0)  # ~24 N, above the 15 N jam level
     assert info["failure_reason"] == "jammed" and not info["success"]

@@ -1,5 +1,7 @@
 """Pivot Box: the success and failure rules on constructed pushes (an open-loop expert whose
-geometry estimate is off by a known amount, instead of by a random one)."""
+geometry estimate is off by a known amount, instead of by a random one). Open loop needs the
+ideal impedance of suite v0: on the v1 arm exact geometry without force feedback is not enough
+(benchmarks/bench_contact_gap.py), which is the point of v1."""
 
 import numpy as np
 
@@ -21,7 +23,7 @@ class OffsetExpert(PivotBoxExpert):
 
 
 def run(dx_m: float) -> dict:
-    env = PivotBoxEnv(render=False)
+    env = PivotBoxEnv(render=False, suite_version="v0")
     expert = OffsetExpert(env, ExpertConfig(mode="noisy"), seed=0)
     expert.dx_m = dx_m
     return run_expert_episode(env, expert, seed=2)
@@ -43,7 +45,7 @@ def test_aiming_short_of_the_face_loses_the_box():
 
 
 def test_box_upright_rule_reads_the_box_angle():
-    env = PivotBoxEnv(render=False)
+    env = PivotBoxEnv(render=False, suite_version="v0")
     env.reset(seed=0)
     assert abs(env.box_angle()) < np.deg2rad(5)  # lying flat at the start
     assert env.task_status() == (False, None)
@@ -54,7 +56,7 @@ def test_the_operator_sees_nothing_abnormal_along_the_privileged_experts_episode
     # face, and eases its push past ~48 degrees: neither is abnormal contact, so a simulated
     # operator watching a nominal episode never holds an abnormal reading longer than its
     # shortest reaction time (0.2 s).
-    env = PivotBoxEnv(render=False)
+    env = PivotBoxEnv(render=False, suite_version="v0")
     op = InterventionOperator(env, seed=1)
     spans, run_s, bands = [], 0.0, set()
 

@@ -23,7 +23,7 @@ _ENV = {}
 
 def whiteboard():
     if "env" not in _ENV:
-        _ENV["env"] = make_env("erase_whiteboard", render=False)
+        _ENV["env"] = make_env("erase_whiteboard", render=False, suite_version="v0")
     return _ENV["env"]
 
 

@@ -1,4 +1,7 @@
-"""Physics behaviour of the suite: the wrist sensor reads what the contact does."""
+"""Physics behaviour of the suite: the wrist sensor reads what the contact does.
+
+The constructed presses here command depths and step targets that only an ideal impedance tracks
+exactly: they run on suite v0 (the floating tool); tests/test_fr3.py states the v1 arm's own."""
 
 import gymnasium as gym
 import mujoco
@@ -30,7 +33,7 @@ def press(env, depth_m, seconds=2.0, slide_m_s=0.0):
 
 
 def test_pressing_10n_reads_10n_after_taring():
-    env = EraseWhiteboardEnv(render=False)
+    env = EraseWhiteboardEnv(render=False, suite_version="v0")
     env.reset(seed=3, options=FLAT)
     infos = press(env, depth_m=10.0 / env.config.gains.kp_trans_n_per_m, seconds=3.0)
     fz = np.concatenate([i["wrench_filtered"][:, 2] for i in infos[-30:]])
@@ -40,7 +43,7 @@ def test_pressing_10n_reads_10n_after_taring():
 
 
 def test_sliding_at_5cm_s_force_is_steady():
-    env = EraseWhiteboardEnv(render=False)
+    env = EraseWhiteboardEnv(render=False, suite_version="v0")
     env.reset(seed=4, options=FLAT)
     infos = press(env, depth_m=10.0 / env.press_stiffness_n_per_m, seconds=3.5, slide_m_s=0.05)
     fz = np.concatenate([i["wrench_filtered"][:, 2] for i in infos[-40:]])
@@ -49,7 +52,7 @@ def test_sliding_at_5cm_s_force_is_steady():
 
 
 def test_taring_removes_the_tool_weight():
-    env = EraseWhiteboardEnv(render=False, noise={"force_noise_n": 0.0, "torque_noise_nm": 0.0, "bias_init_n": 0.0,
+    env = EraseWhiteboardEnv(render=False, suite_version="v0", noise={"force_noise_n": 0.0, "torque_noise_nm": 0.0, "bias_init_n": 0.0,
                                                   "bias_init_nm": 0.0, "drift_n_per_sqrt_s": 0.0,
                                                   "drift_nm_per_sqrt_s": 0.0})
     env.reset(seed=0)
@@ -62,7 +65,7 @@ def test_taring_removes_the_tool_weight():
 
 
 def test_wrench_is_sampled_at_120hz_four_per_step():
-    env = EraseWhiteboardEnv(render=False)
+    env = EraseWhiteboardEnv(render=False, suite_version="v0")
     env.reset(seed=0)
     ts = []
     for _ in range(30):
@@ -73,7 +76,7 @@ def test_wrench_is_sampled_at_120hz_four_per_step():
 
 @pytest.mark.parametrize("bad", [np.full(6, np.nan), np.array([0, 0, np.inf, 0, 0, 0]), np.zeros(5), np.zeros((2, 6))])
 def test_bad_action_raises_and_leaves_state_untouched(bad):
-    env = EraseWhiteboardEnv(render=False)
+    env = EraseWhiteboardEnv(render=False, suite_version="v0")
     env.reset(seed=0)
     qpos, t = env.data.qpos.copy(), env.data.time
     with pytest.raises(ValueError, match="action"):
@@ -83,7 +86,7 @@ def test_bad_action_raises_and_leaves_state_untouched(bad):
 
 
 def test_out_of_workspace_target_is_clipped_componentwise():
-    env = EraseWhiteboardEnv(render=False)
+    env = EraseWhiteboardEnv(render=False, suite_version="v0")
     env.reset(seed=0)
     far = np.array([5.0, -5.0, 0.2, 0.0, 3.0, 0.0])
     clipped, was = env.clip_action(far)
@@ -137,14 +140,14 @@ def test_the_pose_convention_is_the_hinge_chain():
     def rz(c):
         return np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
 
-    env = make_env("erase_whiteboard", render=False)
+    env = make_env("erase_whiteboard", render=False, suite_version="v0")
     env.reset(seed=0)
     tool = env.body_id("tool")
     for angles in np.random.default_rng(0).uniform(-0.5, 0.5, (20, 3)):
         R = rotation_matrix(angles)
         np.testing.assert_allclose(R, rx(angles[0]) @ ry(angles[1]) @ rz(angles[2]), atol=1e-12)
         np.testing.assert_allclose(rotation_angles(R), angles, atol=1e-12)
-        env.data.qpos[env._joint_qpos[3:]] = angles
+        env.data.qpos[env.robot._qpos[3:]] = angles
         mujoco.mj_kinematics(env.model, env.data)
         np.testing.assert_allclose(env.data.xmat[tool].reshape(3, 3), R, atol=1e-12)
         np.testing.assert_allclose(env.tool_rotation(), R, atol=1e-12)
