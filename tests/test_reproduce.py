@@ -275,8 +275,11 @@ def test_a_step_rerun_on_finished_work_keeps_the_time_of_the_work(tmp_path):
 def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(
         tmp_path, tiny_chunks_of_one_second, capsys):
     out = tmp_path / "r"
+    # On suite v0: the untrained tiny policies fail, and on the v1 arm they fail slowly (60 s
+    # episodes, 24 evaluations); the pipeline is one code path for both suites (the v1 smoke test
+    # below runs a v1 step through it).
     argv = ["reproduce", "--preset", "tiny", "--tasks", TASK, "--trials", "1", "--perturb-trials", "1", "--out",
-            str(out), "--threads", "1", "--no-progress"]
+            str(out), "--threads", "1", "--no-progress", "--suite-version", "v0"]
     assert main(argv) == 0
     ledger = json.loads((out / "stages.json").read_text())["stages"]
     assert len(ledger) == 38 and {e["status"] for e in ledger.values()} == {"done"}
@@ -310,7 +313,8 @@ def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrain
 
 def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     out = tmp_path / "r"
-    base = ["reproduce", "--preset", "tiny", "--tasks", TASK, "--trials", "1", "--out", str(out), "--no-progress"]
+    base = ["reproduce", "--preset", "tiny", "--tasks", TASK, "--trials", "1", "--out", str(out), "--no-progress",
+            "--suite-version", "v0"]
     assert main([*base, "--only", "eval_scripted_privileged"]) == 0
     assert main([*base, "--report-only"]) == 0
     report = (out / "report.md").read_text()
@@ -325,3 +329,15 @@ def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     assert main([*base, "--report-only"]) == 0
     report = (out / "report.md").read_text()
     assert "| scripted:privileged | 1/1 |" not in report and "stale eval_info.json, config 0123456789abcdef" in report
+
+
+def test_a_reproduction_runs_on_the_suite_it_names(tmp_path):
+    out = tmp_path / "r"
+    base = ["reproduce", "--preset", "tiny", "--tasks", "peel_cucumber", "--trials", "1", "--out", str(out),
+            "--no-progress", "--only", "eval_scripted_noisy_force"]
+    assert main(base) == 0
+    info = json.loads((out / "eval" / "scripted_noisy_force" / "eval_info.json").read_text())
+    assert info["config"]["suite_version"] == "v1" and "friction_scale_1" in info["episodes"][0]["hidden"]
+    assert main([*base, "--suite-version", "v0", "--out", str(tmp_path / "r0")]) == 0
+    info = json.loads((tmp_path / "r0" / "eval" / "scripted_noisy_force" / "eval_info.json").read_text())
+    assert info["config"]["suite_version"] == "v0" and "hidden" not in info["episodes"][0]
