@@ -12,6 +12,7 @@ from fawam.robots.franka.config import FrankaConfig
 from fawam.robots.franka.robot import FrankaRobot, WorkspaceError
 from fawam.robots.franka.wrench import FTSensorWrench
 from fawam.runtime import ControlLoop, RuntimeConfig
+from fawam.sim.fr3 import SENSOR_THICKNESS_M
 
 
 class Clock:
@@ -41,7 +42,9 @@ def ticks(robot, n):
 def test_reset_holds_the_measured_pose_and_tares():
     robot, fr, _ = make()
     info = robot.reset()
-    np.testing.assert_allclose(info["pose"], [0.5, 0, 0.5, 0, 0, 0], atol=1e-12)
+    # the fake flange at (0.5, 0, 0.5) facing down; the wrist is the sensor's thickness below it,
+    # an eighth of a turn about z (fawam.sim.fr3.FLANGE_TO_WRIST)
+    np.testing.assert_allclose(info["pose"], [0.5, 0, 0.5 - SENSOR_THICKNESS_M, 0, 0, np.pi / 4], atol=1e-12)
     assert fr.last.kw["realtime_config"] == "enforce"
     fr.last.wrench = np.array([0.0, 0.0, 2.0, 0, 0, 0])        # the robot pushes 2 N along K's z (down here)
     ticks(robot, 30)

@@ -38,13 +38,13 @@ is then close to the FR3's "ready" posture, and its workspace is inside the arm'
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 from scipy.linalg import lapack
+from scipy.spatial.transform import Rotation
 
 from fawam.sim.robot import ImpedanceGains, ToolSpec
 from fawam.suite import rotation_matrix
@@ -54,6 +54,12 @@ BASE_POS = np.array([-0.42, 0.0, -0.3])
 FLANGE_M = 0.107                     # link 7 origin to the flange face
 SENSOR_THICKNESS_M = 0.0157          # ATI Mini45
 SENSOR_MASS_KG = 0.092
+# The wrist (the F/T sensor's measuring face, the suite's wrist pose) on the flange, as a pose
+# [x, y, z, rx, ry, rz] (fawam.suite's convention): the sensor's thickness out along the flange's
+# z, half a turn about x (the tool hangs along the wrist's -z, as in v0) and an eighth of a turn
+# about z (in the ready posture the wrist axes are the world's). The Franka adapter's default too
+# (fawam.robots.franka.config), so simulation and robot share one convention.
+FLANGE_TO_WRIST = (0.0, 0.0, SENSOR_THICKNESS_M, math.pi, 0.0, math.pi / 4)
 TORQUE_LIMIT_NM = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 ARMATURE = np.array([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074])
 FRICTION_NM = np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])
@@ -107,14 +113,13 @@ def _f(v) -> str:
 
 
 def fr3_xml(tool: ToolSpec) -> tuple[str, str, str]:
-    """(worldbody fragment, actuator fragment, sensor fragment): the arm, sensor and tool.
-
-    The wrist frame (the F/T sensor's measuring face, the suite's wrist pose) is the flange
-    frame turned half a turn about x (the tool hangs along the wrist's -z, as in v0) and an eighth
-    of a turn about z (in the ready posture the wrist axes are the world's)."""
+    """(worldbody fragment, actuator fragment, sensor fragment): the arm, sensor and tool, the
+    wrist frame at FLANGE_TO_WRIST on the flange."""
     cam_pos, cam_ax = _f(tool.wrist_camera_pos), _f(tool.wrist_camera_xyaxes)
+    wrist_pos = np.array([0.0, 0.0, FLANGE_M]) + np.array(FLANGE_TO_WRIST[:3])
+    wrist_quat = Rotation.from_matrix(rotation_matrix(FLANGE_TO_WRIST[3:])).as_quat(scalar_first=True)
     inner = f"""
-      <body name="wrist" pos="0 0 {FLANGE_M + SENSOR_THICKNESS_M}" quat="0 0.9238795 -0.3826834 0">
+      <body name="wrist" pos="{_f(wrist_pos)}" quat="{_f(wrist_quat)}">
         <inertial pos="0 0 0.008" mass="{SENSOR_MASS_KG}" diaginertia="2.4e-5 2.4e-5 2.3e-5"/>
         <geom name="ft_sensor" type="cylinder" size="0.0225 0.0078" pos="0 0 0.0078" rgba="0.55 0.55 0.58 1" contype="0" conaffinity="0" mass="0"/>
         <camera name="wrist" pos="{cam_pos}" xyaxes="{cam_ax}" fovy="75"/>

@@ -9,12 +9,11 @@ from typing import Literal
 
 import numpy as np
 
-from fawam.sim.robot import ImpedanceGains   # the simulator's wrist impedance, the same defaults here
+# The simulated FR3's wrist on its flange (suite v1: the tool along the wrist's -z, fawam.suite)
+# and its wrist impedance are the defaults here, so simulation and robot share one convention.
+from fawam.sim.fr3 import FLANGE_TO_WRIST
+from fawam.sim.robot import ImpedanceGains
 from fawam.suite import WRENCH_HZ
-
-# The tool points down -z of the wrist frame (fawam.suite); a Franka flange's z points out of the
-# flange, towards the tool: the wrist frame is the flange frame turned half a turn about x.
-FLANGE_TO_WRIST = (0.0, 0.0, 0.0, math.pi, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
