@@ -183,3 +183,17 @@ def _like(a: np.ndarray, x):
     if isinstance(x, torch.Tensor):
         return torch.as_tensor(a, dtype=x.dtype, device=x.device)
     return a
+
+
+def normalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
+    """Per-channel latent standardisation (the `latent` statistics) along the channel axis of
+    [..., C, h, w], numpy or torch: what FAWAM's and the VLAs' policies and stages feed the networks."""
+    return _move(normalizer.normalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
+
+
+def unnormalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
+    return _move(normalizer.unnormalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
+
+
+def _move(x, src, dst):
+    return np.moveaxis(x, src, dst) if isinstance(x, np.ndarray) else x.movedim(src, dst)

@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from fawam.data.instruction import tokenize_instruction
-from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer
+from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer, normalize_latents
 from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ActionDiT, ConvAutoencoder, VideoDiT
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
@@ -63,19 +63,6 @@ def check_compatible(preset: ModelPreset, windows: WindowConfig) -> None:
 def build_models(preset: ModelPreset) -> dict[str, torch.nn.Module]:
     return {"autoencoder": ConvAutoencoder(preset.autoencoder), "video": VideoDiT(preset.video),
             "action": ActionDiT(preset.action)}
-
-
-def normalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
-    """Per-channel latent standardisation (channel axis of [..., C, h, w])."""
-    return _move(normalizer.normalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
-
-
-def unnormalize_latents(normalizer: Normalizer, latents, channel_axis: int = -3):
-    return _move(normalizer.unnormalize("latent", _move(latents, channel_axis, -1)), -1, channel_axis)
-
-
-def _move(x, src, dst):
-    return torch.movedim(x, src, dst) if isinstance(x, torch.Tensor) else np.moveaxis(x, src, dst)
 
 
 class FawamPolicy:

@@ -21,11 +21,10 @@ import numpy as np
 import torch
 
 from fawam.data.instruction import tokenize_instruction
-from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer
+from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer, normalize_latents
 from fawam.data.windows import WindowConfig, from_representation
 from fawam.models import ConvAutoencoder, Vla
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer
-from fawam.policies.fawam_policy import normalize_latents
 from fawam.policies.observation import PROPRIO_DIM, check_observation, check_policy_setup, require_finite
 from fawam.presets import VlaPreset
 

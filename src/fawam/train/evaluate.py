@@ -34,10 +34,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fawam.data.normalize import unnormalize_latents
 from fawam.data.store import load_episode, provenance
 from fawam.data.windows import from_representation, select_episodes, to_representation
 from fawam.policies.checkpoint import read_config
-from fawam.policies.fawam_policy import FawamPolicy, unnormalize_latents
+from fawam.policies.fawam_policy import FawamPolicy
 from fawam.train.data import LatentWindows, sample_seeds
 from fawam.train.stages import encode_episode_fn, latent_cache
 
