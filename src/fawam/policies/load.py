@@ -2,9 +2,9 @@
 
     scripted:<mode>     the task's scripted expert run open loop (fawam.policies.scripted); mode in
                         fawam.sim.experts.EXPERT_MODES, `scripted` alone meaning scripted:noisy
-    <directory>         a checkpoint, by its config's stage: "vla" a VlaPolicy (the baselines,
-                        fawam.policies.vla_policy), else a FawamPolicy (fawam.policies.fawam_policy;
-                        GE-Act is a FAWAM checkpoint with every force part off)
+    <directory>         a checkpoint, by its config's policy type (POLICY_TYPES): "fawam" a
+                        FawamPolicy (fawam.policies.fawam_policy; GE-Act is a FAWAM checkpoint with
+                        every force part off), "vla" a VlaPolicy (the baselines, fawam.policies.vla_policy)
 
     policy = load_policy("scripted:noisy", env)
     loop.run(seed=seed)          # the loop resets the policy with the episode seed
@@ -12,11 +12,38 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 from fawam.policies.scripted import SCRIPTED_PREFIX
 
+# policy type (config.json's "policy_type") -> its class (fawam.policies.base.ChunkPolicy), imported
+# when a checkpoint of that type is loaded: a new method is one more line here.
+POLICY_TYPES = {"fawam": "fawam.policies.fawam_policy:FawamPolicy",
+                "vla": "fawam.policies.vla_policy:VlaPolicy"}
+CORRECTOR_TYPE = "corrector"   # a stage-3 checkpoint (fawam.policies.residual_corrector), not a chunk policy
+
 _CHECKPOINTS: dict = {}   # one policy per checkpoint and process: loading it costs seconds
+
+
+def policy_type_of(config: dict) -> str:
+    """The policy type of a checkpoint's config.json: its "policy_type". A checkpoint written
+    before training recorded one is typed by its stage, as loading did then: "vla" the VLA
+    baselines', "residual" a corrector's, any other a FAWAM stage's. Nothing is rewritten."""
+    if "policy_type" in config:
+        return config["policy_type"]
+    return {"vla": "vla", "residual": CORRECTOR_TYPE}.get(config.get("stage"), "fawam")
+
+
+def policy_class(policy_type: str, source="a checkpoint"):
+    """The class loading checkpoints of `policy_type`; CheckpointMismatchError for another type."""
+    if policy_type not in POLICY_TYPES:
+        from fawam.policies.checkpoint import CheckpointMismatchError
+
+        raise CheckpointMismatchError(f"{source} holds a {policy_type!r}, not a chunk policy; policy types: "
+                                      f"{sorted(POLICY_TYPES)}")
+    module, _, name = POLICY_TYPES[policy_type].partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def parse_policy_spec(spec: str) -> tuple[str, str]:
@@ -58,10 +85,7 @@ def load_checkpoint(path: str):
     if existing_checkpoint(path) not in _CHECKPOINTS:
         from fawam.policies.checkpoint import read_config
 
-        if read_config(path).get("stage") == "vla":
-            from fawam.policies.vla_policy import VlaPolicy as cls
-        else:
-            from fawam.policies.fawam_policy import FawamPolicy as cls
+        cls = policy_class(policy_type_of(read_config(path)), path)
         _CHECKPOINTS[path] = cls.from_pretrained(path)
     return _CHECKPOINTS[path]
 
