@@ -186,6 +186,7 @@ def _cmd_viz(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from fawam.presets import ResidualTrainConfig, StageConfig
     from fawam.train.command import TrainCommand
+    from fawam.train.table import STAGE_TABLE
 
     p = argparse.ArgumentParser(prog="fawam", description="Force-aware world action models: sim suite, data, "
                                 "models, training, runtime.")
@@ -210,13 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_options(s, InterventionOptions, seen, title="interventions (fawam collect --interventions)")
     s.set_defaults(func=_cmd_collect)
 
-    s = sub.add_parser("train", help="train a stage of FAWAM: ae (0), video (1), action (2), residual (3); "
-                                     "--evaluate for held-out metrics",
+    s = sub.add_parser("train", help=f"train a stage ({', '.join(STAGE_TABLE)}); --evaluate for held-out metrics",
                        description=sys.modules["fawam.train.command"].__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     seen: set = set()
     add_options(s, TrainCommand, seen)
-    add_options(s, StageConfig, seen, optional=True, title="stages 0-2 hyper-parameters (override the preset)")
+    add_options(s, StageConfig, seen, optional=True, title="stages 0-2 and vla hyper-parameters (override the preset)")
     add_options(s, ResidualTrainConfig, seen, optional=True, title="stage 3 hyper-parameters (override the preset)")
     s.set_defaults(func=_cmd_train)
 

@@ -23,9 +23,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES, RESIDUAL_EPOCHS,
-                           TRAIN_PRESETS, get_preset)
+from fawam.presets import COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES, get_preset
 from fawam.suite import TASK_NAMES
+from fawam.train.table import stage_entry
 
 TAU_SWEEP = (0.0, 0.2, 0.5, 0.8, 0.99)          # paper Appendix, "Residual Activation Threshold"
 HEADLINE_TAU = 0.8                              # the paper's tau; its row is the `fawam` row itself
@@ -105,11 +105,8 @@ def interventions_root(out: str | Path, base: str) -> Path:
 
 
 def budget(preset: str, stage: str) -> dict:
-    """The steps x batch a training stage gets under `preset` (residual: epochs)."""
-    if stage == "residual":
-        return {"epochs": get_preset(RESIDUAL_EPOCHS, preset)}
-    cfg = get_preset(TRAIN_PRESETS, preset).stage(stage)
-    return {"steps": cfg.steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
+    """The steps x batch a training stage gets under `preset` (residual: epochs), by the stage table."""
+    return stage_entry(stage).budget(preset)
 
 
 def _train_steps(preset: str) -> list[Step]:
@@ -120,7 +117,7 @@ def _train_steps(preset: str) -> list[Step]:
 
     def train(name, stage, label, needs, groups=(), **kw):
         b = budget(preset, stage)
-        units = b["epochs"] if stage == "residual" else b["steps"] * b["batch_size"]
+        units = b["epochs"] if "epochs" in b else b["steps"] * b["batch_size"]
         return Step(name, "train", label, ("train", *groups), needs, TrainSpec(stage, **kw), units, f"train_{stage}")
 
     no_force = {"use_force_obs": False, "predict_wrench": False}

@@ -16,6 +16,7 @@ from fawam.reproduce.ledger import format_s
 from fawam.reproduce.paper import EXECUTION_TIME_S, TABLE3, paper_overall, paper_per_task
 from fawam.reproduce.plan import (ABLATION_ROWS, FAST_CORRECTOR_HZ, MAIN_ROWS, PAPER_CORRECTOR_HZ, REFERENCE_ROWS,
                                   TAU_SWEEP, TAU_TASKS, budget, tau_row)
+from fawam.train.table import STAGE_TABLE
 from fawam.reproduce.results import cell, load_rows, mean_sd, rate_ci
 from fawam.suite import TASK_NAMES
 
@@ -169,7 +170,7 @@ def _config_section(cmd, commit) -> str:
                                INTERVENTION_PERTURBED_EPISODES)
 
     p = cmd.preset
-    b = {s: budget(p, s) for s in ("ae", "video", "action", "vla", "residual")}
+    b = {s: budget(p, s) for s in STAGE_TABLE}
     lines = [f"- command: `{json.dumps(dataclasses.asdict(cmd), sort_keys=True)}`",
              f"- git commit now: `{commit.get('git_commit')}` (dirty: {commit.get('git_dirty')})",
              f"- demonstrations: {COLLECT_PRESETS[p].demos_per_task} per task, seeds 0..; interventions: "
@@ -177,7 +178,7 @@ def _config_section(cmd, commit) -> str:
              f"{INTERVENTION_FIRST_SEED}..; evaluation seeds "
              f"{EVAL_FIRST_SEED} + trial",
              "- training budgets (steps x batch, seed): " + ", ".join(
-                 f"{s} {v['steps']} x {v['batch_size']} (seed {v['seed']})" for s, v in b.items() if s != "residual")
+                 f"{s} {v['steps']} x {v['batch_size']} (seed {v['seed']})" for s, v in b.items() if "steps" in v)
              + f"; stage 3: {b['residual']['epochs']} epochs",
              "- every variant (action, obs_only, ge_act, vla_*) trains with the action stage's steps x batch"]
     return "\n".join(lines)

@@ -25,6 +25,7 @@ from pathlib import Path
 from fawam.presets import (COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
                            get_preset)
 from fawam.reproduce.plan import Step, budget, interventions_root, paths
+from fawam.train.table import stage_entry
 
 TRACE_FILE = "trace.json"
 TRACE_ARRAYS = "trace.npz"
@@ -199,7 +200,7 @@ def recorded_wall_s(step: Step, ctx: Context) -> float | None:
 def _train(step: Step, ctx: Context) -> dict:
     cmd = train_command(step, ctx)
     n = ctx.cmd.train_processes
-    if n > 1 and cmd.stage != "residual":    # stage 3 runs one thread (fawam.train.command), no DDP
+    if n > 1 and stage_entry(cmd.stage).threads is None:    # a stage with its own threads (3) runs alone, no DDP
         launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(n),
                   "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
                   "--main_process_port", str(29650 + os.getpid() % 1000), "-m", "fawam", "train"]

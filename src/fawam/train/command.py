@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Literal
 
-from fawam.presets import RESIDUAL_EPOCHS, STAGES, ResidualTrainConfig, StageConfig, get_preset
+from fawam.train.table import STAGE_TABLE, stage_entry, stage_help
 
 
 def _help(text: str, **more) -> dict:
@@ -38,8 +38,7 @@ def _help(text: str, **more) -> dict:
 
 @dataclass
 class TrainCommand:
-    stage: Literal["ae", "video", "action", "residual", "vla"] | None = field(default=None, metadata=_help(
-        "ae (stage 0), video (1), action (2), residual (3: the force-guided corrector), vla (the baselines)"))
+    stage: str | None = field(default=None, metadata=_help(stage_help(), choices=tuple(STAGE_TABLE)))
     preset: Literal["tiny", "small", "paper"] = "small"
     data: str = field(default="data/demos", metadata=_help("episode store of the demonstrations"))
     out: str | None = field(default=None, metadata=_help("run root (default runs/<preset>)"))
@@ -91,61 +90,40 @@ def _overrides(cls, given: dict) -> dict:
 
 def run(cmd: TrainCommand, overrides: dict) -> dict:
     """Train (or evaluate) what `cmd` asks; `overrides` are hyper-parameters given on the command
-    line (None = the preset's), StageConfig fields for stages 0-2, ResidualTrainConfig's for 3."""
-    if cmd.stage == "residual":
-        return _residual(cmd, _overrides(ResidualTrainConfig, overrides))
+    line (None = the preset's), the fields of the stage's config (the stage table's `hyper`:
+    StageConfig for stages 0-2 and the VLAs, ResidualTrainConfig for stage 3)."""
+    import time
+
     import torch
 
+    entry = stage_entry(cmd.stage or "action")
     world = int(os.environ.get("WORLD_SIZE", "1"))
-    torch.set_num_threads(cmd.threads or max(1, (os.cpu_count() or 1) // world))
+    torch.set_num_threads(cmd.threads or entry.threads or max(1, (os.cpu_count() or 1) // world))
     from fawam.train.stages import RunOptions
 
-    opts = RunOptions(stage=cmd.stage or "action", preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
+    opts = RunOptions(stage=entry.name, preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
                       tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
                       predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr, vla_force=cmd.vla_force,
-                      max_episodes_per_task=cmd.max_episodes_per_task,
-                      overrides=_overrides(StageConfig, overrides))
+                      max_episodes_per_task=cmd.max_episodes_per_task, overrides=_overrides(entry.hyper, overrides),
+                      intervention_data=tuple(cmd.intervention_data), variant=cmd.variant,
+                      force_encoder=cmd.force_encoder)
     if cmd.evaluate:
         from fawam.train.evaluate import evaluate_run
 
         return evaluate_run(opts, out_path=cmd.eval_out, max_windows=cmd.eval_windows, pngs=cmd.eval_pngs)["summary"]
     if cmd.stage is None:
-        raise ValueError(f"--stage is required ({', '.join(STAGES)} or residual), or --evaluate")
+        raise ValueError(f"--stage is required ({', '.join(STAGE_TABLE)}), or --evaluate")
     from tqdm.auto import tqdm
 
-    from fawam.train.stages import build_stage
     from fawam.train.trainer import run_stage
-    from fawam.train.vla import vla_stage
 
     interval = 0.5 if sys.stderr.isatty() else 30.0
     progress = (lambda it: tqdm(it, desc="episodes", leave=False, mininterval=interval)) if cmd.progress else None
-    stage = (vla_stage if opts.stage == "vla" else build_stage)(opts, progress)
-    return run_stage(stage, opts.run_dir, resume=cmd.resume == "auto", progress=cmd.progress,
-                     wandb_project=cmd.wandb)
-
-
-def _residual(cmd: TrainCommand, overrides: dict) -> dict:
-    import torch
-
-    from fawam.models.residual import ResidualConfig
-    from fawam.presets import model_preset
-    from fawam.train.residual import train_residual
-
-    # One thread by default: batch-128 steps of a 256-wide MLP gain nothing from more (measured here).
-    torch.set_num_threads(cmd.threads or 1)
-    out = cmd.out_dir
-    name = cmd.run_name or ("residual" if cmd.variant == "full" else f"residual_{cmd.variant}")
-    encoder = cmd.force_encoder
-    if encoder is None:
-        default = out / "action" / "final"
-        encoder = str(default) if (default / "config.json").is_file() else "fresh"
-    if encoder == "fresh":
-        print("fawam train --stage residual: no stage-2 checkpoint; c_t comes from a fresh frozen force encoder",
-              file=sys.stderr)
-    mc = ResidualConfig(variant=cmd.variant, force=model_preset(cmd.preset).action.force)
-    tc = ResidualTrainConfig(**{"epochs": get_preset(RESIDUAL_EPOCHS, cmd.preset), **overrides})
-    return train_residual(list(cmd.intervention_data), out / name, mc, tc, force_encoder=encoder, tasks=cmd.tasks,
-                          resume=cmd.resume == "auto", progress=cmd.progress)
+    t0 = time.perf_counter()
+    stage = entry.build(opts, progress)
+    result = run_stage(stage, opts.run_dir, resume=cmd.resume == "auto", progress=cmd.progress,
+                       wandb_project=cmd.wandb)
+    return {**result, "run_dir": str(opts.run_dir), "wall_s": round(time.perf_counter() - t0, 2)}
 
 
 def report(result: dict) -> None:

@@ -37,6 +37,7 @@ command runs again (more epochs may be asked for).
 from __future__ import annotations
 
 import functools
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -317,12 +318,33 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
     val = normalized_tensors(held_s, normalizer, mc, encoder) if held_s else None
     batches = BalancedBatches(train_s.gate, tc.per_class, tc.seed, tc.max_steps_per_epoch)
     spe = batches.steps_per_epoch()
+    cfg = tc.stage_config(spe)
     info = {"steps_per_epoch": spe, "train_samples": len(train_s), "train_intervention_samples": n_pos,
-            "heldout_episodes": n_held, "heldout_samples": len(held_s) if held_s else 0}
-    return Stage(STAGE, config, CorrectorTrain(model, tc.lambda_gate), "corrector", {}, train_data,
-                 TensorSet(val) if val is not None else None, normalizer, tc.stage_config(spe), ("loss", "mse", "bce"),
-                 info=info, batches=batches, evaluate=functools.partial(evaluate, data=val, lambda_gate=tc.lambda_gate),
-                 val_keys=VAL_KEYS, resumable=("epochs", "ckpt_every_epochs", "eval_every_epochs"))
+            "heldout_episodes": n_held, "heldout_samples": len(held_s) if held_s else 0,
+            "epochs": tc.epochs, "steps": cfg.steps}
+    return Stage(name=STAGE, config=config, train_module=CorrectorTrain(model, tc.lambda_gate), prefix="corrector",
+                 frozen={}, train_data=train_data, val_data=TensorSet(val) if val is not None else None,
+                 normalizer=normalizer, cfg=cfg, loss_keys=("loss", "mse", "bce"), info=info, batches=batches,
+                 evaluate=functools.partial(evaluate, data=val, lambda_gate=tc.lambda_gate), val_keys=VAL_KEYS,
+                 resumable=("epochs", "ckpt_every_epochs", "eval_every_epochs"))
+
+
+def residual_run_stage(opts, progress=None) -> Stage:
+    """Stage 3 as `fawam train --stage residual` asks for it (fawam.train.stages.RunOptions): the
+    preset's force encoder sizes and epochs, `opts.overrides` ResidualTrainConfig fields, the
+    encoder of <out>/action/final unless `opts.force_encoder` names one ("fresh": a new frozen one)."""
+    from fawam.presets import RESIDUAL_EPOCHS, get_preset, model_preset
+
+    encoder = opts.force_encoder
+    if encoder is None:
+        default = Path(opts.out) / "action" / "final"
+        encoder = str(default) if (default / "config.json").is_file() else "fresh"
+    if encoder == "fresh":
+        print("fawam train --stage residual: no stage-2 checkpoint; c_t comes from a fresh frozen force encoder",
+              file=sys.stderr)
+    mc = ResidualConfig(variant=opts.variant, force=model_preset(opts.preset).action.force)
+    tc = ResidualTrainConfig(**{"epochs": get_preset(RESIDUAL_EPOCHS, opts.preset), **opts.overrides})
+    return residual_stage(list(opts.intervention_data), mc, tc, force_encoder=encoder, tasks=opts.tasks)
 
 
 def train_residual(data_root, out_dir, model_config: ResidualConfig | None = None,
@@ -333,5 +355,4 @@ def train_residual(data_root, out_dir, model_config: ResidualConfig | None = Non
     t0 = time.perf_counter()
     stage = residual_stage(data_root, model_config, train_config, force_encoder, tasks)
     result = run_stage(stage, out_dir, resume=resume, progress=progress)
-    return {**result, "run_dir": str(out_dir), "epochs": result["step"] // stage.info["steps_per_epoch"],
-            "steps": result["step"], "wall_s": round(time.perf_counter() - t0, 2)}
+    return {**result, "run_dir": str(out_dir), "wall_s": round(time.perf_counter() - t0, 2)}

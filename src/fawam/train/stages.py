@@ -9,6 +9,9 @@
             model's per-block hidden states (future frames at noise, as at inference)
     vla     the baselines (fawam.train.vla): a pi-style VLA on stage 0's latents, no world model
 
+`build_stage(opts)` builds the one `opts.stage` names by the stage table (fawam.train.table, which
+stage 3, fawam.train.residual, is a row of too); `latent_windows` is the latent plumbing stages
+1-2 and the VLAs share.
 A stage gives the trainer: the module to optimise (`train_module`, whose forward returns the
 loss dict, so DDP sees a forward), the module saved under its prefix, the frozen modules saved
 beside it, the train and held-out windows, and the normaliser; optionally its own batch sampler
@@ -93,9 +96,9 @@ class ActionTrain(nn.Module):
 
 # ---- the stage description the trainer consumes ---------------------------------------------------
 
-@dataclass
+@dataclass(kw_only=True)
 class Stage:
-    name: str
+    name: str                         # its row of the stage table (fawam.train.table)
     config: dict                      # config.json of every checkpoint of the run (and run.json)
     train_module: nn.Module
     prefix: str                       # the trained module is saved as <prefix>.*
@@ -133,12 +136,17 @@ class RunOptions:
     action_repr: str | None = None    # override WindowConfig.action_repr
     vla_force: str = "none"           # the VLA baseline's variant (fawam.models.vla.FORCE_VARIANTS)
     max_episodes_per_task: int | None = None
-    overrides: dict = field(default_factory=dict)   # StageConfig field -> value
+    overrides: dict = field(default_factory=dict)   # StageConfig field -> value (stage 3: ResidualTrainConfig's)
+    intervention_data: tuple = ("data/interventions",)   # stage 3: its episode store(s)
+    variant: str = "full"             # stage 3: the corrector's input set (ResidualConfig.variant)
+    force_encoder: str | None = None  # stage 3: a stage-2 checkpoint or "fresh" (default: <out>/action/final)
 
     @property
     def run_dir(self) -> Path:
-        default = f"vla_{self.vla_force}" if self.stage == "vla" else self.stage
-        return Path(self.out) / (self.run_name or default)
+        """<out>/<run_name>, by default the stage table's name for the stage (fawam.train.table)."""
+        from fawam.train.table import stage_entry
+
+        return Path(self.out) / (self.run_name or stage_entry(self.stage).run_name(self))
 
 
 def resolve(opts: RunOptions):
@@ -275,17 +283,33 @@ def load_previous(opts, prev: str, preset: ModelPreset, windows: WindowConfig, m
 # ---- the stages -----------------------------------------------------------------------------------
 
 def build_stage(opts: RunOptions, progress=None) -> Stage:
-    if opts.stage == "ae":
-        return _ae_stage(opts, progress)
-    if opts.stage == "video":
-        return _video_stage(opts, progress)
-    if opts.stage == "action":
-        return _action_stage(opts, progress)
-    raise ValueError(f"unknown stage {opts.stage!r}; valid: ae, video, action (the VLA baselines' stage is "
-                     "fawam.train.vla.vla_stage)")
+    """The stage `opts.stage` names, by its row of the stage table (fawam.train.table)."""
+    from fawam.train.table import stage_entry
+
+    return stage_entry(opts.stage).build(opts, progress)
 
 
-def _ae_stage(opts, progress):
+def latent_windows(opts, windows: WindowConfig, cfg: StageConfig, ae: ConvAutoencoder, train, held, vocab: int,
+                   progress=None, latent=None, with_actions: bool = True):
+    """What stages 1-2 and the VLAs train on: the windows of stage 0's cached latents (encoded
+    now where missing), train and held-out (None without held-out episodes), the normaliser
+    (the latent statistics given, else the training episodes'; with actions, the windows'
+    action / proprio / wrench statistics) and the run summary's data lines."""
+    cache = latent_cache(opts, windows, ae)
+    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
+    normalizer = Normalizer({"latent": latent if latent is not None else latent_stats([latents[r.path] for r in train])})
+    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride, with_actions=with_actions)
+    if with_actions:
+        for name, stats in window_stats(train_data.timelines, windows,
+                                        cfg.anchor_stride * windows.latent_stride).items():
+            normalizer.add(name, stats)
+    val_data = (LatentWindows(held, latents, windows, normalizer, vocab, 1, with_actions=with_actions)
+                if held else None)
+    info = {"latent_cache": str(cache.dir), "train_windows": len(train_data), "heldout_episodes": len(held)}
+    return train_data, val_data, normalizer, info
+
+
+def ae_stage(opts, progress=None) -> Stage:
     preset, windows, tp, cfg = resolve(opts)
     train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     torch.manual_seed(cfg.seed)
@@ -301,31 +325,28 @@ def _ae_stage(opts, progress):
         cache.ensure(paths[rank::world], encode_episode_fn(trained), progress if rank == 0 else None)
         return {"latent_cache": str(cache.dir)}
 
-    return Stage("ae", config, AETrain(ae), "autoencoder", {}, train_pool, val_pool, None, cfg, ("loss",), finish,
-                 {"train_images": len(train_pool), "heldout_episodes": len(held)})
+    return Stage(name="ae", config=config, train_module=AETrain(ae), prefix="autoencoder", frozen={},
+                 train_data=train_pool, val_data=val_pool, normalizer=None, cfg=cfg, finish=finish,
+                 info={"train_images": len(train_pool), "heldout_episodes": len(held)})
 
 
-def _video_stage(opts, progress):
+def video_stage(opts, progress=None) -> Stage:
     preset, windows, tp, cfg = resolve(opts)
     train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     ae = ConvAutoencoder(preset.autoencoder)
     src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
-    cache = latent_cache(opts, windows, ae)
-    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
-    normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
-    vocab = preset.video.vocab_size
-    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride, with_actions=False)
-    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1, with_actions=False) if held else None
+    train_data, val_data, normalizer, info = latent_windows(opts, windows, cfg, ae, train, held,
+                                                            preset.video.vocab_size, progress, with_actions=False)
     torch.manual_seed(cfg.seed)
     video = VideoDiT(preset.video)
     config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
-    return Stage("video", config, VideoTrain(video), "video", {"autoencoder": ae}, train_data, val_data, normalizer,
-                 cfg, ("loss",), None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
-                                        "heldout_episodes": len(held)})
+    return Stage(name="video", config=config, train_module=VideoTrain(video), prefix="video",
+                 frozen={"autoencoder": ae}, train_data=train_data, val_data=val_data, normalizer=normalizer,
+                 cfg=cfg, info=info)
 
 
-def _action_stage(opts, progress):
+def action_stage(opts, progress=None) -> Stage:
     preset, windows, tp, cfg = resolve(opts)
     train, held, skipped = stage_episodes(opts, windows, preset.image_hw)
     ae, video = ConvAutoencoder(preset.autoencoder), VideoDiT(preset.video)
@@ -336,20 +357,15 @@ def _action_stage(opts, progress):
                                            video_fields)
     if prev_norm is None or "latent" not in prev_norm:
         raise ValueError(f"{src} has no latent statistics; it is not a finished video-stage checkpoint")
-    cache = latent_cache(opts, windows, ae)
-    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
-    normalizer = Normalizer({"latent": prev_norm.stats["latent"]})
-    vocab = preset.video.vocab_size
-    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride)
-    for name, stats in window_stats(train_data.timelines, windows, cfg.anchor_stride * windows.latent_stride).items():
-        normalizer.add(name, stats)
-    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
+    train_data, val_data, normalizer, info = latent_windows(opts, windows, cfg, ae, train, held,
+                                                            preset.video.vocab_size, progress,
+                                                            latent=prev_norm.stats["latent"])
     torch.manual_seed(cfg.seed)
     action = ActionDiT(preset.action)
     config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
     config["sources"] = {**saved.get("sources", {}),
                          "video": {"path": str(src), "weights": weights_id(video.state_dict())}}
     keys = ("loss", "action", "force") if preset.action.predict_wrench else ("loss", "action")
-    return Stage("action", config, ActionTrain(action, video), "action", {"autoencoder": ae, "video": video},
-                 train_data, val_data, normalizer, cfg, keys, None,
-                 {"latent_cache": str(cache.dir), "train_windows": len(train_data), "heldout_episodes": len(held)})
+    return Stage(name="action", config=config, train_module=ActionTrain(action, video), prefix="action",
+                 frozen={"autoencoder": ae, "video": video}, train_data=train_data, val_data=val_data,
+                 normalizer=normalizer, cfg=cfg, loss_keys=keys, info=info)

@@ -3,7 +3,8 @@ grad clip 1.0, bf16 + DeepSpeed ZeRO-2 at the paper's scale).
 
     run_stage(stage, run_dir)   trains stage.train_module for stage.cfg.steps optimiser steps
 
-A stage (fawam.train.stages.Stage) brings a config, a module whose forward returns the loss dict,
+A stage (fawam.train.stages.Stage, a row of fawam.train.table) brings a config (the trainer adds the
+row's policy type and the git commit), a module whose forward returns the loss dict,
 its data, and two hooks: the batch sampler (`indices(step)`, `epoch(step)`; default GlobalBatches)
 and the held-out metrics (`evaluate(model) -> {val_*: float}`; default the mean loss on a fixed
 subset of the held-out data). Stages 0-2 (stages.py) and stage 3 (residual.py) are such stages.
@@ -42,7 +43,6 @@ from __future__ import annotations
 
 import csv
 import json
-import random
 import shutil
 import sys
 import time
@@ -51,17 +51,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 
 from fawam.data.store import provenance
 from fawam.files import write_text_atomic
-from fawam.policies.checkpoint import (WEIGHTS_FILE, CheckpointDamagedError, CheckpointMismatchError,
-                                       config_differences, load_modules, read_config, save_pretrained,
-                                       verify_checkpoint)
+from fawam.policies.checkpoint import (CheckpointDamagedError, CheckpointMismatchError, config_differences,
+                                       load_modules, read_config, save_pretrained)
 from fawam.train.data import GlobalBatches, sample_seeds
+from fawam.train.resume import (STATE_DIR, CheckpointDamagedWarning, checkpoint_dirs, read_resume_state,
+                                rng_state, set_rng_state)
 from fawam.train.stages import Stage
+from fawam.train.table import STAGE_TABLE
 
-STATE_DIR = "training_state"
 GIT_KEYS = ("git_commit", "git_dirty")
 
 
@@ -82,55 +82,6 @@ def warmup_constant(warmup_steps: int):
     return f
 
 
-# ---- checkpoints -----------------------------------------------------------------------------------
-
-def _rng_state() -> dict:
-    np_state = np.random.get_state()
-    return {"torch": torch.get_rng_state(), "numpy_keys": torch.from_numpy(np_state[1].astype(np.int64)),
-            "numpy_pos": int(np_state[2]), "numpy_has_gauss": int(np_state[3]), "numpy_gauss": float(np_state[4]),
-            "python": list(random.getstate()[1]), "python_version": int(random.getstate()[0])}
-
-
-def _set_rng_state(s: dict) -> None:
-    torch.set_rng_state(s["torch"])
-    np.random.set_state(("MT19937", s["numpy_keys"].numpy().astype(np.uint32), s["numpy_pos"],
-                         s["numpy_has_gauss"], s["numpy_gauss"]))
-    random.setstate((s["python_version"], tuple(s["python"]), None))
-
-
-class CheckpointDamagedWarning(UserWarning):
-    """A damaged training checkpoint was skipped; the run resumed from an older one."""
-
-
-def checkpoint_dirs(run_dir: Path) -> list[Path]:
-    """The run's step checkpoints, newest first (the names are zero-padded steps)."""
-    root = Path(run_dir) / "checkpoints"
-    return sorted((p for p in root.glob("step_*") if p.is_dir()), reverse=True) if root.is_dir() else []
-
-
-def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
-    """What a resume reads from the checkpoint at `path` (step, rng, optimiser and scheduler state),
-    after checking every part: config, weights and statistics as saved (verify_checkpoint), the
-    training state readable and at the step the directory is named after. Raises
-    CheckpointDamagedError naming the checkpoint and what is wrong."""
-    try:
-        verify_checkpoint(path, load_file(str(path / WEIGHTS_FILE)))
-        sdir = path / STATE_DIR
-        step = int(json.loads((sdir / "trainer_state.json").read_text())["step"])
-        if path.name != f"step_{step:07d}":
-            raise ValueError(f"{STATE_DIR}/trainer_state.json is at step {step}")
-        state = {"step": step, "rng": torch.load(sdir / "rng.pt", weights_only=True)}
-        if deepspeed:
-            if not (sdir / "accelerate").is_dir():
-                raise FileNotFoundError(f"no {STATE_DIR}/accelerate")
-        else:
-            state["optimizer"] = torch.load(sdir / "optimizer.pt", weights_only=True)
-            state["scheduler"] = torch.load(sdir / "scheduler.pt", weights_only=True)
-        return state
-    except Exception as e:  # noqa: BLE001 - any failure to read a part means a damaged checkpoint
-        raise CheckpointDamagedError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
-
-
 class Trainer:
     def __init__(self, stage: Stage, run_dir, resume: bool = True, progress: bool = True, accelerator=None,
                  wandb_project: str | None = None):
@@ -139,8 +90,11 @@ class Trainer:
 
         self.stage, self.cfg = stage, stage.cfg
         p = provenance()
-        self.config = {**stage.config, **{k: p[k] for k in GIT_KEYS}}   # run.json and every config.json
-        self.ignored_on_resume = tuple(f"train.{k}" for k in stage.resumable) + GIT_KEYS
+        # run.json and every config.json; the policy type (what loads the checkpoint) is the stage
+        # table's, a function of the stage: a run begun before it was recorded resumes
+        self.config = {**stage.config, "policy_type": STAGE_TABLE[stage.name].policy_type,
+                       **{k: p[k] for k in GIT_KEYS}}
+        self.ignored_on_resume = tuple(f"train.{k}" for k in stage.resumable) + GIT_KEYS + ("policy_type",)
         self.run_dir = Path(run_dir)
         self.progress = progress
         # step_scheduler_with_optimizer=False: one scheduler step per optimiser step, whatever the
@@ -228,7 +182,7 @@ class Trainer:
         else:
             self.opt.load_state_dict(state["optimizer"])
             self.sched.load_state_dict(state["scheduler"])
-        _set_rng_state(state["rng"])
+        set_rng_state(state["rng"])
         self.step = state["step"]
         if self.step > self.cfg.steps:
             raise ValueError(f"checkpoint {path} is at step {self.step}, beyond the configured {self.cfg.steps} steps")
@@ -250,7 +204,7 @@ class Trainer:
                 else:
                     torch.save(self.opt.state_dict(), sdir / "optimizer.pt")
                     torch.save(self.sched.state_dict(), sdir / "scheduler.pt")
-                torch.save(_rng_state(), sdir / "rng.pt")
+                torch.save(rng_state(), sdir / "rng.pt")
                 (sdir / "trainer_state.json").write_text(json.dumps(
                     {"step": self.step, "epoch": self.batches.epoch(self.step), "time_utc": time.time()}))
 

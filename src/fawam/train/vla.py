@@ -15,13 +15,11 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from fawam.data.normalize import Normalizer
 from fawam.models import ConvAutoencoder, Vla
 from fawam.policies.checkpoint import weights_id
 from fawam.presets import vla_preset
-from fawam.train.data import LatentWindows, latent_stats, per_sample_draws, window_stats
-from fawam.train.stages import (Stage, base_config, encode_episode_fn, latent_cache, load_previous, stage_episodes,
-                                resolve)
+from fawam.train.data import per_sample_draws
+from fawam.train.stages import Stage, base_config, latent_windows, load_previous, resolve, stage_episodes
 
 
 class VlaTrain(nn.Module):
@@ -46,14 +44,8 @@ def vla_stage(opts, progress=None) -> Stage:
     train, held, skipped = stage_episodes(opts, windows, model.image_hw)
     ae = ConvAutoencoder(model.autoencoder)
     src, _, _ = load_previous(opts, "ae", preset, windows, {"autoencoder": ae}, ["model.autoencoder"])
-    cache = latent_cache(opts, windows, ae)
-    latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
-    normalizer = Normalizer({"latent": latent_stats([latents[r.path] for r in train])})
-    vocab = model.vla.vocab_size
-    train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride)
-    for name, stats in window_stats(train_data.timelines, windows, cfg.anchor_stride * windows.latent_stride).items():
-        normalizer.add(name, stats)
-    val_data = LatentWindows(held, latents, windows, normalizer, vocab, 1) if held else None
+    train_data, val_data, normalizer, info = latent_windows(opts, windows, cfg, ae, train, held,
+                                                            model.vla.vocab_size, progress)
     torch.manual_seed(cfg.seed)
     vla = Vla(model.vla)
     config = base_config(opts, preset, windows, tp, cfg, train, held, skipped)
@@ -62,6 +54,6 @@ def vla_stage(opts, progress=None) -> Stage:
     config["sources"] = {"ae": {"path": str(src), "weights": weights_id(ae.state_dict())}}
     keys = ("loss", "action") + {"none": (), "forcevla": ("balance",), "tavla": ("force",)}[opts.vla_force]
     n_params = sum(p.numel() for p in vla.parameters())
-    return Stage("vla", config, VlaTrain(vla), "vla", {"autoencoder": ae}, train_data, val_data, normalizer, cfg,
-                 keys, None, {"latent_cache": str(cache.dir), "train_windows": len(train_data),
-                              "heldout_episodes": len(held), "parameters": n_params, "vla_force": opts.vla_force})
+    return Stage(name="vla", config=config, train_module=VlaTrain(vla), prefix="vla", frozen={"autoencoder": ae},
+                 train_data=train_data, val_data=val_data, normalizer=normalizer, cfg=cfg, loss_keys=keys,
+                 info={**info, "parameters": n_params, "vla_force": opts.vla_force})
