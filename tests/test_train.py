@@ -115,6 +115,36 @@ def test_checkpoint_round_trip_reproduces_the_policys_outputs_exactly(tiny_run, 
     assert first[0].shape == (8, 6) and first[1].shape == (8, 6)
 
 
+def test_every_checkpoint_records_its_policy_type_and_one_written_before_loads_by_its_stage(tiny_run, tmp_path):
+    from fawam.policies.load import load_checkpoint
+
+    tmp, _ = tiny_run
+    assert all(read_config(tmp / "run" / s / "final")["policy_type"] == "fawam" for s in ("ae", "video", "action"))
+    old = tmp_path / "old"
+    shutil.copytree(tmp / "run" / "action" / "final", old)
+    cfg = json.loads((old / "config.json").read_text())
+    del cfg["policy_type"]                                             # as written before the field existed
+    (old / "config.json").write_text(json.dumps(cfg))
+    assert isinstance(load_checkpoint(str(old)), FawamPolicy)
+    assert "policy_type" not in read_config(old)                      # reading never writes
+
+
+def test_the_stage_table_types_every_stage_as_a_checkpoint_without_policy_type_is_typed():
+    from fawam.policies.load import CORRECTOR_TYPE, POLICY_TYPES, policy_type_of
+    from fawam.presets import STAGES
+    from fawam.train.table import STAGE_TABLE, stage_entry
+
+    assert set(STAGES) <= set(STAGE_TABLE)                             # every stage of TrainPreset has its row
+    for name, entry in STAGE_TABLE.items():
+        assert policy_type_of({"stage": name}) == entry.policy_type
+        assert entry.policy_type in {*POLICY_TYPES, CORRECTOR_TYPE}
+    assert policy_type_of({"stage": "vla", "policy_type": "fawam"}) == "fawam"   # a recorded type decides
+    assert stage_entry("residual").run_name(RunOptions("residual", "tiny", "d", "o", variant="res_only")) == \
+        "residual_res_only"
+    with pytest.raises(ValueError, match="valid stages"):
+        stage_entry("stage4")
+
+
 #################################################################################
 #                              Refusing foreign state                           #
 #################################################################################

@@ -159,7 +159,7 @@ def obs_from_store(tmp, t=10):
 def test_fawam_train_stage_vla_writes_a_checkpoint_the_policy_loader_recognises(trained, force):
     path = trained / "run" / f"vla_{force}" / "final"
     cfg = read_config(path)
-    assert cfg["stage"] == "vla" and cfg["model"]["vla"]["force"] == force and cfg["step"] == 6
+    assert cfg["stage"] == cfg["policy_type"] == "vla" and cfg["model"]["vla"]["force"] == force and cfg["step"] == 6
     assert set(cfg["modules"]) == {"autoencoder", "vla"}
     assert cfg["data"]["heldout_seeds"] == {t: [9] for t in TASKS}           # FAWAM's split
     assert cfg["sources"]["ae"]["weights"] == read_config(trained / "run" / "ae" / "final")["modules"]["autoencoder"]

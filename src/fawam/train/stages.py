@@ -12,6 +12,7 @@
 `build_stage(opts)` builds the one `opts.stage` names by the stage table (fawam.train.table, which
 stage 3, fawam.train.residual, is a row of too); `latent_windows` is the latent plumbing stages
 1-2 and the VLAs share.
+
 A stage gives the trainer: the module to optimise (`train_module`, whose forward returns the
 loss dict, so DDP sees a forward), the module saved under its prefix, the frozen modules saved
 beside it, the train and held-out windows, and the normaliser; optionally its own batch sampler
@@ -297,7 +298,9 @@ def latent_windows(opts, windows: WindowConfig, cfg: StageConfig, ae: ConvAutoen
     action / proprio / wrench statistics) and the run summary's data lines."""
     cache = latent_cache(opts, windows, ae)
     latents = cache.ensure([r.path for r in train + held], encode_episode_fn(ae), progress)
-    normalizer = Normalizer({"latent": latent if latent is not None else latent_stats([latents[r.path] for r in train])})
+    if latent is None:
+        latent = latent_stats([latents[r.path] for r in train])
+    normalizer = Normalizer({"latent": latent})
     train_data = LatentWindows(train, latents, windows, normalizer, vocab, cfg.anchor_stride, with_actions=with_actions)
     if with_actions:
         for name, stats in window_stats(train_data.timelines, windows,
