@@ -23,7 +23,7 @@ def _help(text: str, **more) -> dict:
 @dataclass(frozen=True)
 class EvalCommand:
     policy: str | None = field(default=None, metadata=_help(
-        "the base policy: a FawamPolicy checkpoint directory or scripted:<mode> (required)"))
+        "the base policy: a policy checkpoint directory (FAWAM or a VLA baseline) or scripted:<mode> (required)"))
     remote: str | None = field(default=None, metadata=_help(
         "ws://host:port of a policy server (fawam serve) to ask for the chunks instead of --policy; the "
         "corrector and the safety layer still run here"))
