@@ -38,6 +38,7 @@ from fawam.suite import rotation_matrix
 SCRIPTED_PREFIX = "scripted"
 ANCHORED = "anchored"
 SCRIPTED_MODES = (*EXPERT_MODES, ANCHORED)
+SMOOTH_SAMPLES = 30    # 0.25 s at 120 Hz
 
 
 class _PlannedTool:
@@ -109,8 +110,12 @@ class ScriptedChunkPolicy:
             self._started = True
         T, dt = self.chunk_len, self.env.dt_s
         actions, wrenches = np.zeros((T, 6)), np.zeros((T, 6))   # [T, 6] each
-        o = {"proprio": proprio.astype(np.float32), "wrench": wrench.astype(np.float32),
-             "instruction": obs.get("instruction", "")}
+        # The plan reads the force averaged over the window's last quarter second, not its last
+        # sample: its whole next second follows from this one reading, and an arm's stick-slip
+        # (suite v1) swings the last sample by newtons.
+        window = wrench.astype(np.float32).copy()
+        window[-1] = wrench[-SMOOTH_SAMPLES:].mean(axis=0)
+        o = {"proprio": proprio.astype(np.float32), "wrench": window, "instruction": obs.get("instruction", "")}
         forces = np.zeros((T, 3))                                 # [T, 3] planned force, world
         for k in range(T):
             a = np.asarray(self.expert.act(o), dtype=np.float64)

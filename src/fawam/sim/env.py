@@ -116,9 +116,10 @@ class ContactTaskEnv(gym.Env):
     @property
     def press_stiffness_n_per_m(self) -> float:
         """Force per metre of pressing depth past first touch: the wrist impedance in series with
-        the contact. Experts (open-loop pressing depth, their force loop) and the simulated
+        the tool's pad (v1) and the contact. Experts (open-loop pressing depth, their force loop) and the simulated
         operator scale by it, so their force dynamics do not depend on the impedance setting."""
-        return 1.0 / (1.0 / self.config.gains.kp_trans_n_per_m + 1.0 / self.contact_stiffness_n_per_m)
+        return 1.0 / (1.0 / self.config.gains.kp_trans_n_per_m + 1.0 / self.robot.pad_stiffness_n_per_m
+                      + 1.0 / self.contact_stiffness_n_per_m)
 
     def contact_gap(self) -> tuple[float, np.ndarray]:
         """(signed distance m of the tool from the true surface, the surface's outward unit normal):

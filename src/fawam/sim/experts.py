@@ -14,7 +14,7 @@ modes make the contact gap measurable (issue: "contact matters"):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,8 +29,9 @@ class ExpertConfig:
     pos_error_m: float = 0.010               # std of the geometry estimate's position error
     angle_error_rad: float = np.deg2rad(3.0)  # std of its angle error
     # The force loop, in force units so it does not depend on the impedance: each 30 Hz step the
-    # pressing depth moves by force_loop_gain x (force error) / (press stiffness) ...
-    force_loop_gain: float = 1.2
+    # pressing depth moves by force_loop_gain x (force error) / (press stiffness) ... (None: the
+    # robot's, `expert_force_loop_gain`: the slower an arm answers a new target, the lower)
+    force_loop_gain: float | None = None
     max_offset_n: float = 60.0               # ... within +- this force's worth of depth
 
     def validate(self) -> None:
@@ -102,6 +103,8 @@ class Expert:
         self.env = env.unwrapped
         self.cfg = config or ExpertConfig()
         self.cfg.validate()
+        if self.cfg.force_loop_gain is None:
+            self.cfg = replace(self.cfg, force_loop_gain=float(self.env.robot.expert_force_loop_gain))
         self.rng = np.random.default_rng(seed)
 
     def reset(self, obs: dict, info: dict) -> None:

@@ -65,6 +65,13 @@ ARMATURE = np.array([0.195, 0.195, 0.195, 0.195, 0.074, 0.074, 0.074])
 FRICTION_NM = np.array([1.137, 1.137, 1.137, 1.137, 0.763, 0.44, 0.248])
 VISCOUS_NMS_PER_RAD = 0.21
 NULLSPACE_STIFFNESS = 10.0
+# The tool sits on a compliant pad below the sensor (a felt eraser, a sponge, a rubber finger tip;
+# SPEC: the arm's tool needs one or the contact chatters): a slide along the tool axis, 1e4 N/m
+# (a millimetre per 10 N), damped near critically for the 0.15 kg tool. Without it the arm's
+# effective mass at the wrist (about 10 kg, armature included) meets a rigid board at 5 cm/s with
+# over 60 N for a tick, where the floating tool's 0.8 kg did not.
+PAD_STIFFNESS_N_PER_M = 1.0e4
+PAD_DAMPING_NS_PER_M = 60.0
 # The FR3's "ready" posture (libfranka's examples): the nullspace rests here and IK starts here.
 READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
@@ -125,7 +132,10 @@ def fr3_xml(tool: ToolSpec) -> tuple[str, str, str]:
         <camera name="wrist" pos="{cam_pos}" xyaxes="{cam_ax}" fovy="75"/>
         <body name="tool" pos="0 0 0">
           <site name="ft_site" pos="0 0 0" size="0.005"/>
+          <body name="tool_pad" pos="0 0 0">
+            <joint name="tool_pad" type="slide" axis="0 0 1" stiffness="{PAD_STIFFNESS_N_PER_M}" damping="{PAD_DAMPING_NS_PER_M}" range="-0.006 0.006" armature="0.01"/>
 {tool.geoms_xml}
+          </body>
         </body>
       </body>"""
     for i, link in reversed(list(enumerate(LINKS))):
@@ -258,6 +268,10 @@ class FR3Arm:
     hidden cell variation applied. The interface of `fawam.sim.robot.FloatingTool`."""
 
     suite_version = "v1"
+    # The experts' force loop (fawam.sim.experts), a third of the floating tool's: the arm (about
+    # 10 kg at the wrist, joint friction, the pad) answers a new target over a tenth of a second,
+    # and v0's 1.2 per 30 Hz step rings it into over-force.
+    expert_force_loop_gain = 0.4
     # What varies between real cells and episodes and no camera sees, drawn per episode.
     # Pre-registered with their sources before any learned policy trained on v1 (docs/suite_v1.md):
     #   payload_error_kg  the tool's real mass minus the payload configured in the robot: the F/T
@@ -289,6 +303,7 @@ class FR3Arm:
         model.body_sameframe[self.tool_body] = 0
         model.site_sameframe[self.site] = 0
         self.grip_offset_m = 0.0
+        self.pad_stiffness_n_per_m = PAD_STIFFNESS_N_PER_M
         self._twist = np.zeros(6)
 
     def reset(self, home_pose: np.ndarray, hidden: dict[str, float]) -> None:

@@ -111,6 +111,8 @@ class FloatingTool:
     suite_version = "v0"
     hidden_ranges: dict[str, tuple[float, float]] = {}   # an ideal tool: nothing hidden varies
     grip_offset_m = 0.0
+    pad_stiffness_n_per_m = float("inf")                 # the tool is rigid
+    expert_force_loop_gain = 1.2   # the experts' force loop (fawam.sim.experts): the tool answers in a step
 
     @staticmethod
     def xml(tool: ToolSpec, gains: ImpedanceGains, workspace_lo, workspace_hi) -> tuple[str, str, str]:
