@@ -125,28 +125,35 @@ def test_a_checkpoint_is_evaluated_on_its_own_suite_unless_asked(monkeypatch):
     assert with_suite_version(EvalCommand(policy="scripted:anchored")).suite_version == "v1"
 
 
-def test_sliding_at_a_fixed_depth_presses_steadily_on_the_floating_tool_and_stick_slips_on_the_arm():
-    """Press the eraser 10 N / K into the flat board, then slide at 5 cm/s: v0 holds 10 N to a
-    tenth of a newton (a depth is a force); the FR3's joint friction makes the force stick-slip by
-    newtons at the same commanded depth, and the tared sensor still reads the true force."""
+def sliding_force(version: str, options: dict | None = None) -> tuple[float, float]:
+    """(mean true force, mean tared reading) while sliding the eraser at 5 cm/s, its target
+    10 N / K into the flat board."""
     from fawam.sim.tasks.erase_whiteboard import BOARD_CENTER, TOOL_LEN_M
 
-    flat = {"variation": {"inclination_rad": 0.0, "height_m": 0.0}}
-    spread = {}
-    for version, options in (("v0", flat), ("v1", {**flat, **hidden()})):
-        env = make_env("erase_whiteboard", render=False, suite_version=version)
-        env.reset(seed=3, options=options)
-        start = env.tool_pose()
-        target = np.array([-0.08, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - 10.0 / env.press_stiffness_n_per_m, 0, 0, 0])
-        true, read = [], []
-        for k in range(150):
-            a = start + (target - start) * min(1.0, k / 60)
-            a[0] += 0.05 * max(0, k - 90) / 30
-            _, _, term, trunc, info = env.step(a)
-            assert not (term or trunc), info["failure_reason"]
-            if k >= 110:
-                true.extend(info["contact_force_n"])
-                read.extend(info["wrench_filtered"][:, 2])
-        assert 8.0 < np.mean(true) < 12.0 and abs(np.mean(read) - np.mean(true)) < 0.6
-        spread[version] = np.std(true)
-    assert spread["v0"] < 0.3 and spread["v1"] > 1.5
+    env = make_env("erase_whiteboard", render=False, suite_version=version)
+    env.reset(seed=3, options={"variation": {"inclination_rad": 0.0, "height_m": 0.0}, **(options or {})})
+    start = env.tool_pose()
+    target = np.array([-0.08, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - 10.0 / env.press_stiffness_n_per_m, 0, 0, 0])
+    true, read = [], []
+    for k in range(150):
+        a = start + (target - start) * min(1.0, k / 60)
+        a[0] += 0.05 * max(0, k - 90) / 30
+        _, _, term, trunc, info = env.step(a)
+        assert not (term or trunc), info["failure_reason"]
+        if k >= 110:
+            true.extend(info["contact_force_n"])
+            read.extend(info["wrench_filtered"][:, 2])
+    return float(np.mean(true)), float(np.mean(read))
+
+
+def test_on_the_arm_a_commanded_depth_no_longer_fixes_the_force():
+    """v0 presses K x depth (10 N) to a tenth of a newton; on the FR3 the same commanded depth
+    presses by the payload error's weight more or less, and by a centimetre of grip offset's worth
+    of depth more; the tared sensor reads the true force throughout."""
+    true_v0, read_v0 = sliding_force("v0")
+    assert abs(true_v0 - 10.0) < 0.3 and abs(read_v0 - true_v0) < 0.3
+    light, read = sliding_force("v1", hidden(payload_error_kg=-0.15))
+    heavy, _ = sliding_force("v1", hidden(payload_error_kg=0.15))
+    assert heavy - light == pytest.approx(0.3 * 9.81, abs=0.6) and abs(read - light) < 0.5
+    deep, _ = sliding_force("v1", hidden(grip_offset_m=0.012))
+    assert deep - sliding_force("v1", hidden())[0] > 5.0
