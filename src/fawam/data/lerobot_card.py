@@ -21,6 +21,12 @@ VIDEO_NOTES = {"libx264rgb": "H.264 4:4:4 RGB, crf 0: lossless, decoded pixels e
                "libx264": "H.264 yuv420p, crf 18: lossy, chroma subsampling blurs sharp colour edges"}
 
 
+ROBOTS = {"fawam_sim_fr3": "a simulated Franka FR3 arm holding the tool behind a wrist F/T sensor, Cartesian "
+                           "impedance as joint torques (MuJoCo, suite v1)",
+          "fawam_sim_floating_tool": "a simulated floating 6-DoF tool under an ideal Cartesian impedance (MuJoCo, "
+                                     "suite v0)"}
+
+
 def dataset_card(info: dict, instructions: list[str], paths: list, codec: str) -> str:
     feats = info["features"]
     rows = "\n".join(f"| `{k}` | {f['dtype']} | {f['shape']} | {_names(f.get('names'))} |" for k, f in feats.items())
@@ -40,8 +46,7 @@ configs:
 {info['total_episodes']} episodes, {info['total_frames']} frames at {fps} Hz, exported from a fawam
 episode store by `fawam export-lerobot` (the first episode was recorded with fawam
 {meta.get('provenance', {}).get('fawam_version', '?')} at commit {meta.get('provenance', {}).get('git_commit')}; each
-episode's own provenance is in its `fawam/meta`). Robot: `{info['robot_type']}`, a simulated floating
-6-DoF tool under Cartesian impedance control (MuJoCo).
+episode's own provenance is in its `fawam/meta`). Robot: `{info['robot_type']}`, {ROBOTS.get(info['robot_type'], 'as named')}.
 
 Tasks (instructions, `meta/tasks.parquet`):
 {tasks}

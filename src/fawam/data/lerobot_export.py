@@ -21,6 +21,10 @@ import numpy as np
 from fawam.data import lerobot_format as fmt
 from fawam.data.lerobot_card import dataset_card
 from fawam.data.store import EpisodeStore, load_episode, read_meta
+from fawam.data.windows import episode_suite_version
+
+# info.json's robot_type by the suite version the episodes were simulated in
+ROBOT_TYPES = {"v1": "fawam_sim_fr3", "v0": "fawam_sim_floating_tool"}
 from fawam.files import atomic_dir, to_jsonable
 
 # codec -> (pixel format, encoder options). libx264rgb crf 0 is the store's own lossless encoding;
@@ -36,7 +40,8 @@ class ExportLerobotCommand:
     store: str = field(default="data/demos", metadata={"help": "episode store to export"})
     out: str = field(default="", metadata={"help": "dataset directory to write (must not exist)"})
     tasks: tuple[str, ...] | None = field(default=None, metadata={"help": "export these tasks only (default: all)"})
-    robot_type: str = field(default="fawam_sim_floating_tool", metadata={"help": "info.json's robot_type"})
+    robot_type: str | None = field(default=None, metadata={"help": "info.json's robot_type (default: the "
+                                                                  "store's simulated robot, ROBOT_TYPES)"})
     data_files_size_mb: int = field(default=fmt.DATA_FILES_SIZE_MB, metadata={
         "help": "start a new data parquet file past this size"})
     video_files_size_mb: int = field(default=fmt.VIDEO_FILES_SIZE_MB, metadata={
@@ -240,7 +245,8 @@ def _write(root: Path, paths: list, fps: int, cmd: ExportLerobotCommand) -> dict
     fmt.write_tasks(root / fmt.TASKS_PATH, instructions)
     stats = {k: fmt.aggregate_stats([s[k] for s in ep_stats]) for k in features}
     (root / fmt.STATS_PATH).write_text(json.dumps(fmt.stats_json(stats), indent=1))
-    info = {"codebase_version": fmt.CODEBASE_VERSION, "robot_type": cmd.robot_type,
+    robot_type = cmd.robot_type or ROBOT_TYPES.get(episode_suite_version(read_meta(paths[0])), "unknown")
+    info = {"codebase_version": fmt.CODEBASE_VERSION, "robot_type": robot_type,
             "total_episodes": len(episodes), "total_frames": total, "total_tasks": len(instructions),
             "chunks_size": fmt.CHUNKS_SIZE, "data_files_size_in_mb": cmd.data_files_size_mb,
             "video_files_size_in_mb": cmd.video_files_size_mb, "fps": fps,
