@@ -372,6 +372,9 @@ class PivotBoxExpert(Expert):
     def planned_force_world(self) -> np.ndarray:
         """The force the plan expects from the box on the finger (world, along the planned end-face
         normal), scaled by how far the planned depth has reached the nominal push depth."""
+        if self.phase == "touch":   # the box top where the plan's geometry puts it: a chunk feels it there
+            depth = self.top_z + self.r + FINGER_DROP_M - self.target[2]
+            return np.array([0.0, 0.0, max(depth, 0.0) * self.env.press_stiffness_n_per_m])
         if self.phase not in ("push", "pivot"):
             return np.zeros(3)
         force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
