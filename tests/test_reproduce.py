@@ -18,7 +18,7 @@ from fawam.reproduce.command import ReproduceCommand, run_steps
 from fawam.reproduce.ledger import Ledger
 from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, budget, build_plan, select, tau_row
 from fawam.reproduce.results import row_result
-from fawam.reproduce.steps import Context, done, eval_command, recorded_wall_s, train_argv, train_command
+from fawam.reproduce.steps import Context, done, eval_command, train_argv, train_command
 from fawam.train.command import TrainCommand
 
 TASK = "wipe_vase"          # a tau-sweep task, so that one task exercises every table
@@ -243,33 +243,18 @@ def test_a_checkpoint_counts_as_trained_on_this_store_through_a_link_and_not_on_
     assert not trained_on(tmp_path / "another_store")
 
 
-def test_a_run_trained_outside_the_ledger_is_timed_by_its_metrics_over_resumed_segments(tmp_path):
-    cmd, plan = _plan(out=str(tmp_path / "r"), tasks=(TASK,))
-    ctx = Context(cmd, (TASK,))
-    assert recorded_wall_s(plan["ae"], ctx) is None                  # no run yet
-    run = ctx.paths["runs"] / "ae"
-    run.mkdir(parents=True)
-    rows = [(10, 5.0), (20, 10.0), (30, 3.0), (40, 7.5)]              # killed after step 20, resumed
-    (run / "metrics.csv").write_text("step,loss,elapsed_s\n" + "".join(f"{s},0.1,{e}\n" for s, e in rows))
-    assert recorded_wall_s(plan["ae"], ctx) == 17.5
-    assert recorded_wall_s(plan["eval_fawam"], ctx) is None
-    ledger = Ledger(tmp_path / "stages.json")
-    ledger.checked("ae", plan["ae"], 17.5)
-    assert ledger.stages["ae"]["wall_s"] == 17.5 and "metrics.csv" in ledger.stages["ae"]["detail"]["note"]
-
-
 def test_a_step_rerun_on_finished_work_keeps_the_time_of_the_work(tmp_path):
     _, plan = _plan(out=str(tmp_path / "r"), tasks=(TASK,))
     ledger = Ledger(tmp_path / "stages.json")
     ledger.done("eval_fawam", plan["eval_fawam"], 60.0, {"episodes": 2, "episodes_run": 2})
-    ledger.done("eval_fawam", plan["eval_fawam"], 0.1, {"episodes": 2, "episodes_run": 0})   # only re-stamped
+    ledger.done("eval_fawam", plan["eval_fawam"], 0.1, {"episodes": 2, "episodes_run": 0})   # all there already
     assert ledger.stages["eval_fawam"]["wall_s"] == 60.0 and "no episode ran" in ledger.stages["eval_fawam"]["detail"]["note"]
     ledger.done("eval_fawam", plan["eval_fawam"], 30.0, {"episodes": 3, "episodes_run": 1})   # one more trial
     assert ledger.stages["eval_fawam"]["wall_s"] == 30.0
-    ledger.done("ae", plan["ae"], 5.0, {}, recorded_wall_s=17.5)      # resumed: its metrics.csv counts all segments
-    assert ledger.stages["ae"]["wall_s"] == 17.5 and "resumed" in ledger.stages["ae"]["detail"]["note"]
-    ledger.done("video", plan["video"], 20.0, {}, recorded_wall_s=17.5)   # one run: its own wall, cache included
-    assert ledger.stages["video"]["wall_s"] == 20.0
+    ledger.done("ae", plan["ae"], 5.0, {})                            # a training step: this invocation's time
+    assert ledger.stages["ae"]["wall_s"] == 5.0 and "note" not in ledger.stages["ae"]["detail"]
+    ledger.checked("video", plan["video"])                            # complete, not run by this ledger: untimed
+    assert ledger.stages["video"]["wall_s"] is None and "not run by this ledger" in ledger.stages["video"]["detail"]["note"]
 
 
 def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(

@@ -88,7 +88,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
     """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
     from fawam.reproduce.ledger import StageProgress, eta
     from fawam.reproduce.plan import dependants
-    from fawam.reproduce.steps import done, execute, recorded_wall_s
+    from fawam.reproduce.steps import done, execute
 
     by_name = {s.name: s for s in plan}
     finished: dict[str, bool] = {}
@@ -106,7 +106,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
         for i, step in enumerate(selected):
             progress.start(step, eta([s for s in selected[i:] if not finished.get(s.name)], ledger.rates_s()))
             if complete(step):
-                ledger.checked(step.name, step, recorded_wall_s(step, ctx))
+                ledger.checked(step.name, step)
                 outcomes[step.name] = "skipped"
                 progress.end(step, "complete, skipped", None)
                 continue
@@ -138,7 +138,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "FAILED", wall, error)
                 continue
             wall = time.perf_counter() - t0
-            ledger.done(step.name, step, wall, detail, recorded_wall_s(step, ctx))
+            ledger.done(step.name, step, wall, detail)
             outcomes[step.name] = "done"
             progress.end(step, "done", wall)
     finally:

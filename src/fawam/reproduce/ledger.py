@@ -41,27 +41,22 @@ class Ledger:
         self.stages[name] = {**entry, "finished_at": now_iso()}
         self.save()
 
-    def done(self, name: str, step, wall_s: float, detail: dict, recorded_wall_s: float | None = None) -> None:
-        """A step that ran. Its wall time is the work's: an evaluation that ran no episode (its
-        records were only re-stamped) keeps the time of the run that made them; a resumed
-        training counts every segment its own metrics.csv recorded."""
+    def done(self, name: str, step, wall_s: float, detail: dict) -> None:
+        """A step that ran, with the wall time of this invocation; an evaluation that ran no episode
+        (its records were all there) keeps the time of the run that made them, if one is recorded."""
         old = self.stages.get(name) or {}
         if detail.get("episodes_run") == 0 and old.get("status") == "done" and old.get("wall_s"):
             wall_s, detail = old["wall_s"], {**detail, "note": "no episode ran; wall time of the run that made them"}
-        elif recorded_wall_s is not None and recorded_wall_s > wall_s:
-            wall_s, detail = recorded_wall_s, {**detail, "note": "resumed; wall time from the run's own metrics.csv"}
         self.record(name, status="done", wall_s=round(wall_s, 2), units=step.units, rate_key=step.rate_key,
                     detail=detail)
 
-    def checked(self, name: str, step, recorded_wall_s: float | None = None) -> None:
+    def checked(self, name: str, step) -> None:
         """A step found complete: its old entry stays. A step completed outside this ledger gets one
-        with the time its own run recorded (a training run's metrics.csv), or none."""
+        without a wall time (the ETA does not count it)."""
         old = self.stages.get(name)
         if old is None or old.get("status") != "done":
-            note = "found complete; not run by this ledger" + (
-                "; wall time from the run's own metrics.csv" if recorded_wall_s is not None else "")
-            old = {"status": "done", "wall_s": recorded_wall_s, "units": step.units, "rate_key": step.rate_key,
-                   "detail": {"note": note}}
+            old = {"status": "done", "wall_s": None, "units": step.units, "rate_key": step.rate_key,
+                   "detail": {"note": "found complete; not run by this ledger"}}
         self.stages[name] = {**old, "checked_at": now_iso()}
         self.save()
 

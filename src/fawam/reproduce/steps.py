@@ -180,24 +180,6 @@ def _train_done(step: Step, ctx: Context) -> bool:
             and _same_path(cfg["data"].get("root"), cmd.data))
 
 
-def recorded_wall_s(step: Step, ctx: Context) -> float | None:
-    """The training time a run recorded itself (metrics.csv's elapsed_s, which restarts with every
-    resumed process: the segments add up); None for other steps or a run without one."""
-    import csv
-
-    if step.kind != "train":
-        return None
-    try:
-        with open(_run_dir(step, ctx) / "metrics.csv", newline="") as f:
-            elapsed = [float(r["elapsed_s"]) for r in csv.DictReader(f) if r.get("elapsed_s")]
-    except (OSError, KeyError, ValueError):
-        return None
-    if not elapsed:
-        return None
-    ends = [a for a, b in zip(elapsed, elapsed[1:]) if b < a] + [elapsed[-1]]
-    return round(sum(ends), 1)
-
-
 def _train(step: Step, ctx: Context) -> dict:
     cmd = train_command(step, ctx)
     n = ctx.cmd.train_processes
