@@ -10,12 +10,11 @@ import pytest
 from test_policy import make_policy, save_policy
 
 from fawam.cli import main
-from fawam.eval.config import EvalCommand, config_id, path_keyed_config, runtime_config
+from fawam.eval.config import EvalCommand, runtime_config
 from fawam.eval.rollout import TaskRunner
 from fawam.eval.run import checkpoint_ids, run_eval
 from fawam.eval.stats import wilson_interval
 from fawam.eval.video import predicted_wrench
-from fawam.files import to_jsonable
 from fawam.presets import EVAL_FIRST_SEED
 
 # The privileged expert as a 1 Hz chunk policy on suite v0 (the floating tool): Peel Cucumber
@@ -108,13 +107,18 @@ def test_a_shorter_replanning_period_requests_chunks_that_often(tmp_path):
     assert rec["chunks"]["requested"] >= 4 * int(rec["duration_s"]) - 1
 
 
-def test_a_record_of_another_config_is_refused(tmp_path):
-    run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
+def test_a_record_of_another_config_is_not_reused_but_rerun(tmp_path, monkeypatch):
+    info = run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
     path = tmp_path / "episodes" / "pivot_box" / f"{EVAL_FIRST_SEED}.json"
     record = json.loads(path.read_text())
     path.write_text(json.dumps({**record, "config_id": "0123456789abcdef"}))
-    with pytest.raises(ValueError, match="another --out"):
-        run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
+    ran = []
+    real_run = TaskRunner.run
+    monkeypatch.setattr(TaskRunner, "run", lambda self, seed, draw=False: ran.append(seed) or
+                        real_run(self, seed, draw))
+    again = run_eval(_cmd(tmp_path, tasks=("pivot_box",), trials=1))
+    assert ran == [EVAL_FIRST_SEED] and _outcomes(again) == _outcomes(info)
+    assert json.loads(path.read_text())["config_id"] == info["config_id"]
 
 
 def test_a_moved_evaluation_of_a_moved_checkpoint_is_resumed_not_rerun(tmp_path, monkeypatch):
@@ -128,24 +132,6 @@ def test_a_moved_evaluation_of_a_moved_checkpoint_is_resumed_not_rerun(tmp_path,
     monkeypatch.setattr(TaskRunner, "run", lambda *a, **k: pytest.fail("a finished episode ran again"))
     moved = run_eval(dataclasses.replace(cmd, policy=str(tmp_path / "b" / "ckpt"), out=str(tmp_path / "b" / "eval")))
     assert moved["config_id"] == info["config_id"] and moved["episodes"] == info["episodes"]
-
-
-def test_records_stamped_with_the_path_keyed_config_are_taken_over(evaluated, tmp_path, monkeypatch):
-    # evaluations made before the config left paths out: their records are re-stamped, not rerun
-    out, info = evaluated
-    cmd = _cmd(tmp_path / "old")
-    shutil.copytree(out, cmd.out_dir)
-    old = to_jsonable(path_keyed_config(cmd, checkpoint_ids(cmd)))
-    (cmd.out_dir / "config.json").write_text(json.dumps(old))
-    for path in (cmd.out_dir / "episodes").rglob("*.json"):
-        path.write_text(json.dumps({**json.loads(path.read_text()), "config_id": config_id(old)}))
-    monkeypatch.setattr(TaskRunner, "run", lambda *a, **k: pytest.fail("a finished episode ran again"))
-    again = run_eval(cmd)
-    assert again["config_id"] == info["config_id"] and _outcomes(again) == _outcomes(info)
-    stamps = {json.loads((cmd.out_dir / "episodes" / r["task"] / f"{r['seed']}.json").read_text())["config_id"]
-              for r in info["episodes"]}
-    assert stamps == {info["config_id"]}
-    assert json.loads((cmd.out_dir / "config.json").read_text()) == to_jsonable(info["config"])
 
 
 def test_a_checkpoint_policy_sees_images_of_its_size_and_is_named_by_its_module_ids(tmp_path):

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fawam.presets import EVAL_FIRST_SEED
+from fawam.runtime.config import RuntimeConfig
 from fawam.suite import DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES, WRENCH_HZ
 
 # Fields that change which episodes run or how, never what one episode computes.
@@ -83,18 +84,20 @@ class EvalCommand:
             raise ValueError(f"unknown tasks {unknown}; valid: {list(TASK_NAMES)}")
         # The runtime decides which rates fit its 120 Hz wrench ticks; asked here, a bad
         # --corrector-hz is one usage error before any episode instead of an error in every one.
-        runtime_config(self, video=False).ticks(WRENCH_HZ)
+        # A chunk of T actions at 30 Hz is always whole wrench ticks: the policy's T is not read here.
+        RuntimeConfig(**_runtime_fields(self)).ticks(WRENCH_HZ)
 
 
-def episode_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
+def episode_config(cmd: EvalCommand, checkpoint_ids: dict, runtime: RuntimeConfig | None = None) -> dict:
     """Everything an episode's outcome depends on besides its task and seed: the policy (or the
     server) and the corrector by their module ids, not by where they lie (a directory of
-    checkpoints and evaluations stays valid moved or copied), the conditions, the runtime and safety
-    configs."""
+    checkpoints and evaluations stays valid moved or copied), the conditions, the runtime config
+    (`runtime`, else `runtime_config(cmd)`) and the safety config."""
     from fawam.runtime import SafetyConfig
 
+    runtime = runtime_config(cmd) if runtime is None else runtime
     config = {"checkpoint_ids": checkpoint_ids, "suite_version": cmd.suite_version, "perturbation": cmd.perturbation,
-              "runtime": runtime_config(cmd, video=False).to_dict(), "safety": SafetyConfig().to_dict()}
+              "runtime": runtime.to_dict(), "safety": SafetyConfig().to_dict()}
     if cmd.remote:
         config["remote"] = cmd.remote
     return config
@@ -116,27 +119,24 @@ def with_suite_version(cmd: EvalCommand) -> EvalCommand:
     return dataclasses.replace(cmd, suite_version=version)
 
 
-def path_keyed_config(cmd: EvalCommand, checkpoint_ids: dict) -> dict:
-    """The episode config as evaluations recorded it before it left the checkpoints' paths out:
-    such records, read where they were made, are taken over instead of rerun."""
-    return {"policy": cmd.policy, "corrector": cmd.corrector, **episode_config(cmd, checkpoint_ids)}
-
-
 def config_id(config: dict) -> str:
     """A short digest of an episode config: records made under another one are never mixed in."""
     return hashlib.sha256(json.dumps(config, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
-def runtime_config(cmd: EvalCommand, video: bool):
+def _runtime_fields(cmd: EvalCommand) -> dict:
+    return {"corrector_hz": float(cmd.corrector_hz), "tau": float(cmd.tau), "latency_aware": bool(cmd.latency_aware),
+            "chunk_period_s": cmd.chunk_period_s, "splice_blend_steps": int(cmd.splice_blend_steps)}
+
+
+def runtime_config(cmd: EvalCommand, video: bool = False) -> RuntimeConfig:
     """The loop's config: the paper's rates (RuntimeConfig's defaults) but this run's corrector
-    rate, its gate threshold and latency mode, and the per-tick trace where a video is drawn from it."""
+    rate, its gate threshold and latency mode, and the per-tick trace where a video is drawn from it.
+    It reads a checkpoint policy's config: `fawam eval` builds it once and hands it to its runners."""
     from fawam.policies.load import policy_chunk_len
-    from fawam.runtime import RuntimeConfig
 
     # The loop's T is the policy's own (30 for the paper's; the `tiny` preset's checkpoints hold
     # 8): a chunk is requested as the last one runs out, never after holding still. A policy
     # server's is not known here: the paper's 30.
     chunk_len = 30 if cmd.remote else policy_chunk_len(cmd.policy)
-    return RuntimeConfig(corrector_hz=float(cmd.corrector_hz), tau=float(cmd.tau),
-                         latency_aware=bool(cmd.latency_aware), record_trace=video, chunk_len=chunk_len,
-                         chunk_period_s=cmd.chunk_period_s, splice_blend_steps=int(cmd.splice_blend_steps))
+    return RuntimeConfig(**_runtime_fields(cmd), record_trace=video, chunk_len=chunk_len)

@@ -1,6 +1,6 @@
 """One evaluation episode: a policy (+ corrector) through the runtime loop on a task, measured.
 
-    runner = TaskRunner("peel_cucumber", cmd)              # env, robot, policy, corrector: once per worker
+    runner = TaskRunner("peel_cucumber", cmd, render=False)   # env, robot, policy: once per task and worker
     record, drawing = runner.run(seed, draw=True)          # the record of eval_info.json (+ video inputs)
 
 Every episode runs through `fawam.runtime.ControlLoop` exactly as in deployment: 120 Hz commands
@@ -112,10 +112,22 @@ def episode_record(task: str, seed: int, summary: dict, robot: MeasuredRobot, va
     }
 
 
-class TaskRunner:
-    """One task's env, robot, policy and corrector, built once and reused for its episodes."""
+def load_corrector(cmd):
+    """The corrector checkpoint of `cmd` loaded (None without one)."""
+    if not cmd.corrector:
+        return None
+    from fawam.policies.residual_corrector import LearnedCorrector
 
-    def __init__(self, task: str, cmd, render: bool):
+    return LearnedCorrector.from_pretrained(cmd.corrector)
+
+
+class TaskRunner:
+    """One task's env, robot, policy and corrector, built once and reused for its episodes; the
+    runtime config (fawam.eval.config.runtime_config) and the corrector are the evaluation's,
+    given by its caller, else resolved here once."""
+
+    def __init__(self, task: str, cmd, render: bool, runtime=None, corrector=None):
+        from fawam.eval.config import runtime_config
         from fawam.policies.load import load_policy, policy_image_size
         from fawam.sim import make_env
         from fawam.sim.robot_io import SimRobot
@@ -135,22 +147,20 @@ class TaskRunner:
         self.robot = MeasuredRobot(SimRobot(self.env))
         if not cmd.remote:
             self.policy = load_policy(cmd.policy, self.env)
-        self.corrector = None
-        if cmd.corrector:
-            from fawam.policies.residual_corrector import LearnedCorrector
-
-            self.corrector = LearnedCorrector.from_pretrained(cmd.corrector)
+        self.corrector = corrector if corrector is not None else load_corrector(cmd)
+        self.runtime = runtime if runtime is not None else runtime_config(cmd)
 
     def run(self, seed: int, draw: bool = False) -> tuple[dict, dict | None]:
         """Run the episode of `seed`; returns its record and, with `draw`, what its video needs:
         frames [(t_s, {camera: image})], the loop's trace, the chunks, the gate events and tau."""
-        from fawam.eval.config import runtime_config
+        import dataclasses
+
         from fawam.runtime import ControlLoop, SafetyConfig
 
         self.robot.keep_frames = draw
         policy = ChunkTape(self.policy) if draw else self.policy
         t0 = time.perf_counter()
-        with ControlLoop(self.robot, policy, self.corrector, runtime_config(self.cmd, video=draw),
+        with ControlLoop(self.robot, policy, self.corrector, dataclasses.replace(self.runtime, record_trace=draw),
                          SafetyConfig()) as loop:
             rollout = loop.run(seed=seed)
         env = self.env.unwrapped
@@ -161,7 +171,7 @@ class TaskRunner:
             return record, None
         gates = [(e["t_sim_s"], e["gate"]) for e in rollout.events if e["event"] == "corrector"]
         drawing = {"frames": self.robot.frames, "trace": rollout.trace, "chunks": policy.chunks, "gates": gates,
-                   "tau": float(self.cmd.tau)}
+                   "tau": float(self.runtime.tau)}
         return record, drawing
 
     def close(self) -> None:

@@ -30,7 +30,7 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from fawam.eval.config import EvalCommand, config_id, episode_config, path_keyed_config, with_suite_version
+from fawam.eval.config import EvalCommand, config_id, episode_config, runtime_config, with_suite_version
 from fawam.files import to_jsonable, write_text_atomic
 
 CONFIG_FILE = "config.json"
@@ -59,10 +59,11 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
     return {"policy": policy, "corrector": ids(cmd.corrector, "corrector") if cmd.corrector else None}
 
 
-def load_checkpoints(cmd: EvalCommand) -> None:
+def load_checkpoints(cmd: EvalCommand):
     """Load the policy and corrector checkpoints here, before any output, as `fawam serve` loads its
     policy: a missing, mismatched or damaged one is one error, not one in every episode. The
-    policy stays loaded for the episodes of this process."""
+    policy stays loaded for the episodes of this process; the corrector (None without one) is
+    returned for them."""
     from fawam.policies.load import existing_checkpoint, load_checkpoint, parse_policy_spec
 
     if cmd.policy:
@@ -72,7 +73,8 @@ def load_checkpoints(cmd: EvalCommand) -> None:
     if cmd.corrector:
         from fawam.policies.residual_corrector import LearnedCorrector
 
-        LearnedCorrector.from_pretrained(existing_checkpoint(cmd.corrector, "corrector"))
+        return LearnedCorrector.from_pretrained(existing_checkpoint(cmd.corrector, "corrector"))
+    return None
 
 
 def episode_path(out: Path, task: str, seed: int) -> Path:
@@ -91,16 +93,11 @@ def _differences(a, b, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix.rstrip('.')}: {a!r} here, {b!r} asked"]
 
 
-def claim_out_dir(out: Path, config: dict, path_keyed: dict | None = None) -> None:
-    """Write OUT/config.json, or check that the one there is this episode config (or, written
-    before configs left paths out, `path_keyed`: then it is rewritten)."""
+def claim_out_dir(out: Path, config: dict) -> None:
+    """Write OUT/config.json, or check that the one there is this episode config."""
     path = out / CONFIG_FILE
     if path.is_file():
-        have = json.loads(path.read_text())
-        if path_keyed is not None and have == to_jsonable(path_keyed):
-            write_text_atomic(path, json.dumps(to_jsonable(config), indent=1, sort_keys=True))
-            return
-        diff = _differences(have, to_jsonable(config))
+        diff = _differences(json.loads(path.read_text()), to_jsonable(config))
         if diff:
             raise ValueError(f"{out} holds an evaluation with another config ({'; '.join(diff[:5])}); "
                              f"use another --out or the same settings")
@@ -109,30 +106,27 @@ def claim_out_dir(out: Path, config: dict, path_keyed: dict | None = None) -> No
     write_text_atomic(path, json.dumps(to_jsonable(config), indent=1, sort_keys=True))
 
 
-def read_record(path: Path, cid: str, path_keyed_cid: str | None = None) -> dict | None:
-    """A finished episode's record, or None if it is not there (or half-written by a crash of the
-    file system: an unreadable record is rerun). A record of another config stops the run; one
-    stamped with the path-keyed id of this config is re-stamped with `cid` in place."""
+def read_record(path: Path, cid: str) -> dict | None:
+    """A finished episode's record of config `cid`, or None: not there, half-written by a crash of
+    the file system, or made with another config (each is rerun, and its record replaced)."""
     try:
         record = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    if path_keyed_cid is not None and record.get("config_id") == path_keyed_cid:
-        record["config_id"] = cid
-        write_text_atomic(path, json.dumps(record, indent=1))
-    if record.get("config_id") != cid:
-        raise ValueError(f"{path} was made with config {record.get('config_id')}, this run is {cid}; "
-                         "use another --out")
-    return record
+    return record if record.get("config_id") == cid else None
 
 
 # ---- workers -----------------------------------------------------------------------------------
 
 class EpisodeRunner:
-    """Runs and writes episodes of any task, building each task's env and policy once."""
+    """Runs and writes episodes of any task, building each task's env and policy once, with one
+    runtime config and one corrector (loaded here unless given) for all of them."""
 
-    def __init__(self, cmd: EvalCommand, cid: str, commit: str | None):
-        self.cmd, self.cid, self.commit = cmd, cid, commit
+    def __init__(self, cmd: EvalCommand, cid: str, commit: str | None, runtime, corrector=None):
+        from fawam.eval.rollout import load_corrector
+
+        self.cmd, self.cid, self.commit, self.runtime = cmd, cid, commit, runtime
+        self.corrector = corrector if corrector is not None else load_corrector(cmd)
         self.runners: dict = {}
 
     def run(self, task: str, trial: int) -> dict:
@@ -142,7 +136,8 @@ class EpisodeRunner:
         draw = trial < self.cmd.videos
         key = (task, draw)
         if key not in self.runners:
-            self.runners[key] = TaskRunner(task, self.cmd, render=draw)
+            self.runners[key] = TaskRunner(task, self.cmd, render=draw, runtime=self.runtime,
+                                           corrector=self.corrector)
         record, drawing = self.runners[key].run(seed, draw=draw)
         record.update(trial=trial, video=None, config_id=self.cid, git_commit=self.commit)
         out = self.cmd.out_dir
@@ -168,24 +163,26 @@ class EpisodeRunner:
 _RUNNER: EpisodeRunner | None = None   # a worker process's runner
 
 
-def _init_worker(cmd: EvalCommand, cid: str, commit: str | None, threads: int) -> None:
+def _init_worker(cmd: EvalCommand, cid: str, commit: str | None, runtime, threads: int) -> None:
     global _RUNNER
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     os.environ.setdefault("OMP_NUM_THREADS", str(threads))   # before any torch import
-    _RUNNER = EpisodeRunner(cmd, cid, commit)
+    _RUNNER = EpisodeRunner(cmd, cid, commit, runtime)   # the worker loads its own corrector
 
 
 def _run_in_worker(task: str, trial: int) -> dict:
     return _RUNNER.run(task, trial)
 
 
-def _run_all(cmd: EvalCommand, cid: str, commit: str | None, todo: list[tuple[str, int]], on_done) -> None:
-    """Run every (task, trial) of `todo`; `on_done(record)` for each as it finishes. Errors in
-    episodes are collected and raised together once the others have run."""
+def _run_all(cmd: EvalCommand, cid: str, commit: str | None, runtime, corrector, todo: list[tuple[str, int]],
+             on_done) -> None:
+    """Run every (task, trial) of `todo` under `runtime` (RuntimeConfig) with `corrector` (this
+    process's; a worker process loads its own); `on_done(record)` for each as it finishes. Errors
+    in episodes are collected and raised together once the others have run."""
     errors = {}
     n = min(cmd.workers, len(todo))
     if n <= 1:
-        runner = EpisodeRunner(cmd, cid, commit)
+        runner = EpisodeRunner(cmd, cid, commit, runtime, corrector)
         try:
             for key in todo:
                 try:
@@ -197,7 +194,7 @@ def _run_all(cmd: EvalCommand, cid: str, commit: str | None, todo: list[tuple[st
     else:
         threads = max(1, (os.cpu_count() or 1) // n)
         with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(cmd, cid, commit, threads)) as pool:
+                                 initargs=(cmd, cid, commit, runtime, threads)) as pool:
             futures = {pool.submit(_run_in_worker, *key): key for key in todo}
             try:
                 pending = set(futures)
@@ -226,18 +223,18 @@ def run_eval(cmd: EvalCommand) -> dict:
     from fawam.eval.stats import success_table
 
     cmd.validate()
-    load_checkpoints(cmd)
+    corrector = load_checkpoints(cmd)
     cmd = with_suite_version(cmd)
-    ids = checkpoint_ids(cmd)
-    config, old = episode_config(cmd, ids), path_keyed_config(cmd, ids)
-    cid, old_cid = config_id(to_jsonable(config)), config_id(to_jsonable(old))
+    ids, runtime = checkpoint_ids(cmd), runtime_config(cmd)
+    config = episode_config(cmd, ids, runtime)
+    cid = config_id(to_jsonable(config))
     out = cmd.out_dir
-    claim_out_dir(out, config, old)
+    claim_out_dir(out, config)
     prov = provenance()
     wanted = [(task, i) for task in cmd.task_list for i in range(cmd.trials)]
     records = {}
     for task, i in wanted:
-        r = read_record(episode_path(out, task, cmd.first_seed + i), cid, old_cid)
+        r = read_record(episode_path(out, task, cmd.first_seed + i), cid)
         if r is not None:
             records[task, i] = r
     todo = [key for key in wanted if key not in records]
@@ -251,7 +248,7 @@ def run_eval(cmd: EvalCommand) -> dict:
 
     try:
         if todo:
-            _run_all(cmd, cid, prov["git_commit"], todo, on_done)
+            _run_all(cmd, cid, prov["git_commit"], runtime, corrector, todo, on_done)
     finally:
         bar.close()
     episodes = [records[key] for key in wanted]
