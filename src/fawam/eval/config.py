@@ -30,7 +30,7 @@ class EvalCommand:
         "corrector and the safety layer still run here"))
     corrector: str | None = field(default=None, metadata=_help(
         "a residual corrector checkpoint (stage 3) in the loop at --corrector-hz (default: none)"))
-    corrector_hz: float = field(default=10.0, metadata=_help(
+    corrector_hz: float = field(default=RuntimeConfig.corrector_hz, metadata=_help(
         "corrector rate: the paper's 10 Hz, or any whole divisor of the 120 Hz wrench rate up to 120 "
         "(a reported variant)"))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
@@ -44,7 +44,7 @@ class EvalCommand:
     other_suite: bool = field(default=False, metadata=_help(
         "allow evaluating a checkpoint on another suite version than the one it was trained on"))
     perturbation: bool = field(default=False, metadata=_help("apply each task's mid-episode perturbation"))
-    tau: float = field(default=0.8, metadata=_help("gate threshold: the residual applies iff gate > tau"))
+    tau: float = field(default=RuntimeConfig.tau, metadata=_help("gate threshold: the residual applies iff gate > tau"))
     latency_aware: bool = field(default=False, metadata=_help(
         "inference costs its measured wall time in simulated time (default: ideal, free inference)"))
     chunk_period_s: float | None = field(default=None, metadata=_help(
@@ -137,6 +137,6 @@ def runtime_config(cmd: EvalCommand, video: bool = False) -> RuntimeConfig:
 
     # The loop's T is the policy's own (30 for the paper's; the `tiny` preset's checkpoints hold
     # 8): a chunk is requested as the last one runs out, never after holding still. A policy
-    # server's is not known here: the paper's 30.
-    chunk_len = 30 if cmd.remote else policy_chunk_len(cmd.policy)
+    # server's is not known here: the paper's (RuntimeConfig's default).
+    chunk_len = RuntimeConfig.chunk_len if cmd.remote else policy_chunk_len(cmd.policy)
     return RuntimeConfig(**_runtime_fields(cmd), record_trace=video, chunk_len=chunk_len)

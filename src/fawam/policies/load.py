@@ -102,10 +102,13 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
 
 
 def policy_chunk_len(spec: str) -> int:
-    """Actions per chunk of a policy: a checkpoint's training windows; a scripted policy's 30 (1 s)."""
+    """Actions per chunk of a policy: a checkpoint's training windows; a scripted policy's the
+    runtime's default (30: 1 s)."""
     kind, arg = parse_policy_spec(spec)
     if kind == SCRIPTED_PREFIX:
-        return 30
+        from fawam.runtime.config import RuntimeConfig
+
+        return RuntimeConfig.chunk_len
     from fawam.policies.checkpoint import read_config
 
     return int(read_config(existing_checkpoint(arg))["windows"]["chunk_len"])

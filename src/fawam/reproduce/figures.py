@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from fawam.reproduce.paper import EXECUTION_TIME_S, paper_overall
+from fawam.reproduce.plan import HEADLINE_TAU
 
 FORCE_CHANNELS = ("Fx", "Fy", "Fz")
 COLORS = ("#1f77b4", "#2ca02c", "#d62728")
@@ -99,7 +100,7 @@ def tau_curve(rows: dict, taus, row_of, tasks, path: Path) -> Path | None:
         drawn = True
     if not drawn:
         return None
-    ax.axvline(0.8, color="k", ls=":", lw=0.8)
+    ax.axvline(HEADLINE_TAU, color="k", ls=":", lw=0.8)
     ax.set_xlabel("gate threshold tau")
     ax.set_ylabel("success (%)")
     ax.set_ylim(-2, 102)
@@ -127,7 +128,8 @@ def wrench_trace(arrays: Path, meta: dict, path: Path) -> Path | None:
     g = d["gates"]
     if len(g):
         ax_g.step(g[:, 0], g[:, 1], where="post", color="#9467bd", lw=1.0, label="gate")
-    ax_g.axhline(meta.get("tau", 0.8), color="k", ls=":", lw=0.8, label=f"tau {meta.get('tau', 0.8):g}")
+    tau = meta.get("tau", HEADLINE_TAU)
+    ax_g.axhline(tau, color="k", ls=":", lw=0.8, label=f"tau {tau:g}")
     corrected = d["corrected"].astype(bool)
     if corrected.any():
         ax_g.fill_between(d["t_s"], 0, 1, where=corrected, color="#ff7f0e", alpha=0.25, step="post",

@@ -24,14 +24,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from fawam.presets import COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES, get_preset
-from fawam.suite import TASK_NAMES
+from fawam.runtime.config import RuntimeConfig
+from fawam.suite import TASK_NAMES, WRENCH_HZ
 from fawam.train.table import stage_entry
 
 TAU_SWEEP = (0.0, 0.2, 0.5, 0.8, 0.99)          # paper Appendix, "Residual Activation Threshold"
-HEADLINE_TAU = 0.8                              # the paper's tau; its row is the `fawam` row itself
+HEADLINE_TAU = RuntimeConfig.tau               # the paper's tau (0.8); its row is the `fawam` row itself
 TAU_TASKS = ("peel_cucumber", "wipe_vase")      # the tasks the paper sweeps tau on
-PAPER_CORRECTOR_HZ = 10.0
-FAST_CORRECTOR_HZ = 120.0                       # beyond the paper: the corrector at the wrench rate
+PAPER_CORRECTOR_HZ = RuntimeConfig.corrector_hz   # 10 Hz
+FAST_CORRECTOR_HZ = WRENCH_HZ                   # beyond the paper: the corrector at the wrench rate (120 Hz)
 TRACE_TASKS = ("wipe_vase", "peel_cucumber", "erase_whiteboard", "pivot_box")   # first one run is drawn
 
 
