@@ -25,7 +25,8 @@ from fawam.data.normalize import DEFAULT_INPUT_LIMIT_SCALES, Normalizer, OutOfRa
 from fawam.policies.checkpoint import FORMAT, CheckpointDamagedError, load_modules
 from fawam.policies.fawam_policy import FawamPolicy, build_models
 from fawam.policies.observation import NonFiniteOutputError
-from fawam.runtime.safety import SafetyConfig, SafetyLayer, Sample, check_chunk
+from fawam.runtime.robot import WrenchSample
+from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk
 from fawam.sim.env import ContactTaskEnv
 
 torch.set_num_threads(1)
@@ -223,7 +224,7 @@ def test_every_observation_gives_a_value_error_or_finite_actions_inside_the_work
     a, w, problem = check_chunk(actions, wrench)
     assert problem is None
     layer = SafetyLayer(SafetyConfig(), LO, HI)
-    layer.ingest(Sample(0.0, np.zeros(6), np.zeros(6), np.asarray(obs["proprio"], np.float64)))
+    layer.ingest(WrenchSample(0.0, np.zeros(6), np.zeros(6), np.asarray(obs["proprio"], np.float64)))
     for k, target in enumerate(a):
         cmd = layer.filter(target, now_s=0.001 * k)
         assert cmd is not None and np.all(cmd >= LO) and np.all(cmd <= HI)

@@ -14,19 +14,26 @@ and `robot.observe()` (cameras + proprio + instruction) whenever the runtime wan
 wall seconds on hardware (`realtime = True`). A sample whose `t_s` does not advance is stale.
 The runtime validates everything it reads: a robot may hand it NaN, a wrong shape or a repeated
 sample, and the safety layer turns that into a hold.
+
+`WrenchSample` is the runtime's one sample type: what the safety layer keeps (float64 copies,
+checked) and what the loop's sensing window and trace read. `read_wrench()` may return any object
+with its four fields (the simulator's own `fawam.sim.robot_io.WrenchSample`, which mirrors it
+field for field because the simulator may not import the runtime); the safety layer reads them by
+name and copies them into a `WrenchSample`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 
-@runtime_checkable
-class WrenchSample(Protocol):
-    """One sensor sample (any object with these attributes)."""
+@dataclass(frozen=True)
+class WrenchSample:
+    """One sensor sample."""
 
     t_s: float                  # robot clock at the sample
     wrench_filtered: np.ndarray  # [6] tared, low-passed (10 Hz Butterworth), sensor frame, env on tool
@@ -48,7 +55,7 @@ class Robot(Protocol):
         ...
 
     def read_wrench(self) -> WrenchSample:
-        ...
+        """The newest sample: a WrenchSample or any object with its fields, read by name."""
 
     def observe(self) -> Mapping[str, Any]:
         """images {camera: [H, W, 3] uint8}, wrench [60, 6], proprio [12], instruction (str)."""

@@ -46,6 +46,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from fawam.runtime.robot import WrenchSample
 from fawam.suite import rotation_matrix   # the robot interface's pose convention
 
 HOLD_REASONS = ("sample_malformed", "wrench_nonfinite", "wrench_stale", "no_chunk", "command_nonfinite",
@@ -111,18 +112,8 @@ def _float_array(value, shape: tuple | None = None) -> np.ndarray | None:
     return a
 
 
-@dataclass(frozen=True)
-class Sample:
-    """A checked sensor sample (float64 copies)."""
-
-    t_s: float
-    wrench_filtered: np.ndarray  # [6]
-    wrench_raw: np.ndarray       # [6]
-    proprio: np.ndarray          # [12]
-
-
-def check_sample(sample) -> tuple[Sample | None, str | None]:
-    """(checked sample, None) or (None, reason)."""
+def check_sample(sample) -> tuple[WrenchSample | None, str | None]:
+    """(checked sample: float64 copies, None) or (None, reason); `sample` is read by field name."""
     try:
         t = float(sample.t_s)
         parts = (sample.wrench_filtered, sample.wrench_raw, sample.proprio)
@@ -135,7 +126,7 @@ def check_sample(sample) -> tuple[Sample | None, str | None]:
         return None, "wrench_nonfinite"
     if not np.isfinite(q).all():
         return None, "sample_malformed"
-    return Sample(t, wf, wr, q), None
+    return WrenchSample(t, wf, wr, q), None
 
 
 def check_chunk(actions, wrenches) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
@@ -199,7 +190,7 @@ class SafetyLayer:
 
     def reset(self) -> None:
         self.last_command: np.ndarray | None = None
-        self.sample: Sample | None = None       # newest valid sample
+        self.sample: WrenchSample | None = None      # newest valid sample
         self.sample_problem: str | None = None   # problem of the newest read, if any
         self.backoff_target: np.ndarray | None = None
         self.backoff_until_s = -math.inf
@@ -209,7 +200,7 @@ class SafetyLayer:
         self.counts = {r: {"onsets": 0, "ticks": 0} for r in REASONS}
 
     # ---- inputs ----------------------------------------------------------------------------
-    def ingest(self, raw_sample) -> Sample | None:
+    def ingest(self, raw_sample) -> WrenchSample | None:
         """Check the newest read; returns it if it is a new valid sample (else None)."""
         s, problem = check_sample(raw_sample)
         self.sample_problem = problem

@@ -25,7 +25,8 @@ from fawam.suite import CONTROL_HZ, WRENCH_HZ, WRENCH_PER_CONTROL
 
 @dataclass(frozen=True)
 class WrenchSample:
-    """One 120 Hz sensor sample, as the runtime reads it."""
+    """One 120 Hz sensor sample: the fields of the runtime's `fawam.runtime.robot.WrenchSample`,
+    one for one (the simulator may not import the runtime, which reads a sample by field name)."""
 
     t_s: float
     wrench_filtered: np.ndarray  # [6] tared + low-passed, sensor (wrist) frame, environment on tool

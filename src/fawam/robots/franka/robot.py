@@ -33,7 +33,7 @@ from fawam.robots.franka.config import FrankaConfig
 from fawam.robots.franka.faults import Fault, classify
 from fawam.robots.franka.frames import invert, matrix_pose, pose_matrix
 from fawam.robots.franka.wrench import LibfrankaWrench, WrenchConditioner, WrenchSource
-from fawam.sim.robot_io import WrenchSample   # the runtime reads any object with these fields
+from fawam.runtime.robot import WrenchSample
 from fawam.suite import CONTROL_HZ
 
 log = logging.getLogger("fawam.robots.franka")
