@@ -6,7 +6,7 @@ import torch
 from fawam.data.normalize import Normalizer, Stats
 from fawam.models.residual import ResidualConfig, ResidualCorrector
 from fawam.policies.residual_corrector import LearnedCorrector
-from fawam.runtime import ControlLoop, RuntimeConfig
+from fawam.runtime import ControlLoop, CorrectorInputs, RuntimeConfig
 from fawam.runtime.policy import ConstantPolicy
 from fawam.sim import make_env
 from fawam.sim.robot_io import SimRobot
@@ -34,12 +34,13 @@ class Spy(LearnedCorrector):
 def test_tracking_error_is_taken_at_the_30hz_step_ends():
     c = corrector(cls=Spy)
     measured = np.tile(np.arange(60, dtype=float)[:, None], (1, 6))  # sample i reads i
-    c.step(measured, np.zeros((60, 6)), np.zeros((30, 6)), np.zeros((30, 6)), 0, np.zeros(12))
+    c.step(CorrectorInputs(measured, np.zeros((60, 6)), np.zeros((30, 6)), np.zeros((30, 6)), 0, np.zeros(12)))
     np.testing.assert_array_equal(c.seen[0][:, 0], np.arange(23, 60, 4))  # the last sample of each step
 
 
 def test_without_a_predicted_wrench_the_full_corrector_does_not_fire():
-    residual, gate = corrector().step(np.zeros((60, 6)), None, np.zeros((30, 6)), None, 0, np.zeros(12))
+    x = CorrectorInputs(np.zeros((60, 6)), None, np.zeros((30, 6)), None, 0, np.zeros(12))
+    residual, gate = corrector().step(x)
     assert gate == 0.0 and not residual.any()
 
 

@@ -24,7 +24,7 @@ from fawam.presets import ResidualTrainConfig, model_preset
 from fawam.policies.checkpoint import save_pretrained, weights_id
 from fawam.policies.load import load_policy
 from fawam.policies.residual_corrector import LearnedCorrector, corrector_features, pad_rows
-from fawam.runtime import ControlLoop, RuntimeConfig
+from fawam.runtime import ControlLoop, CorrectorInputs, RuntimeConfig
 from fawam.sim import make_env
 from fawam.sim.operator import InterventionOperator, operator_seed
 from fawam.sim.robot_io import SimRobot
@@ -319,7 +319,8 @@ def test_corrector_rejects_bad_inputs_with_clear_errors():
     with pytest.raises(ValueError, match="needs pred_wrench"):
         corr.predict({**ok, "pred_wrench": None})
     with pytest.raises(ValueError, match="base_actions contains NaN"):      # a non-finite chunk, through step
-        corr.step(np.zeros((60, 6)), np.zeros((60, 6)), np.full((30, 6), np.nan), np.zeros((30, 6)), 0, np.zeros(12))
+        corr.step(CorrectorInputs(np.zeros((60, 6)), np.zeros((60, 6)), np.full((30, 6), np.nan), np.zeros((30, 6)), 0,
+                                  np.zeros(12)))
     with pytest.raises(ValueError, match="expected \\[B, 60, 6\\]"):
         ResidualCorrector(c)(torch.zeros(1, 12), torch.zeros(1, 10, 6), wrench_window=torch.zeros(1, 30, 6),
                              pred_wrench=torch.zeros(1, 10, 6), wrench_error=torch.zeros(1, 10, 6))
@@ -347,12 +348,13 @@ def test_features_pad_past_the_chunk_end_and_track_the_error_at_step_ends():
     c = ResidualConfig(error_steps=3, preview_steps=4)
     acts, wr = np.arange(30.0)[:, None] * np.ones(6), np.ones((30, 6))
     window = np.tile(np.arange(60.0)[:, None], (1, 6))                 # sample i reads i
-    x = corrector_features(c, window, np.full((3, 6), 2.0), acts, wr, 28, np.zeros(12))   # spliced at step 28
+    x = corrector_features(c, CorrectorInputs(window, np.full((60, 6), 2.0), acts, wr, 28, np.zeros(12)))  # step 28
     np.testing.assert_array_equal(x["base_actions"][:, 0], [28, 29, 29, 29])
     np.testing.assert_array_equal(x["pred_wrench"], np.ones((4, 6)))
     np.testing.assert_array_equal(x["wrench_error"][:, 0], [51 - 2, 55 - 2, 59 - 2])   # the last sample of each step
-    same = corrector_features(c, window, window[[51, 55, 59]], acts, wr, 0, np.zeros(12))
+    same = corrector_features(c, CorrectorInputs(window, window, acts, wr, 0, np.zeros(12)))
     assert not same["wrench_error"].any()                              # prediction = measurement: zero error
     np.testing.assert_array_equal(pad_rows(acts, 0, 2), acts[:2])
-    ro = corrector_features(ResidualConfig(variant="res_only"), window, None, acts, None, 3, np.zeros(12))
+    ro = corrector_features(ResidualConfig(variant="res_only"),
+                            CorrectorInputs(window, None, acts, None, 3, np.zeros(12)))
     assert set(ro) == {"wrench_window", "proprio", "base_actions"}

@@ -71,8 +71,9 @@ class FixedCorrector:
     def reset(self):
         self.calls = []
 
-    def step(self, window, pred_window, actions, wrenches, step, proprio):
-        self.calls.append((window, pred_window, actions, wrenches, step, proprio))
+    def step(self, x):
+        self.calls.append((x.wrench_window, x.wrench_pred_window, x.chunk_actions, x.chunk_wrenches, x.chunk_step,
+                           x.proprio))
         return self.residual.copy(), self.gate
 
 

@@ -4,11 +4,11 @@ builds the corrector's inputs for training and for the runtime.
 
     corrector = LearnedCorrector.from_pretrained("runs/small/residual/final")
     corrector.reset()
-    residual, gate = corrector.step(wrench_window, wrench_pred_window, chunk_actions, chunk_wrenches,
-                                    chunk_step, proprio)    # fawam.runtime.corrector.Corrector
+    residual, gate = corrector.step(inputs)    # fawam.runtime.corrector.Corrector, CorrectorInputs
     corrected[j] = base[chunk_step + j] + (gate > tau) * residual[j]     # j = 0 .. H_r - 1, this chunk only
 
-Inputs (`corrector_features`, physical units; fawam.models.residual fixes their order):
+Inputs (`corrector_features(config, inputs)`, physical units; fawam.models.residual fixes their order),
+from the fields of a `fawam.runtime.corrector.CorrectorInputs` (read by name, no runtime import):
 
     wrench_window  [H_f, 6]  the 120 Hz filtered wrench, newest last (zeros before the episode)
     proprio        [12]      wrist pose + velocity now
@@ -20,7 +20,7 @@ Inputs (`corrector_features`, physical units; fawam.models.residual fixes their 
 The runtime calls the corrector on step boundaries, so the newest sample of its window, and every
 4th one back, ends a step; a step's predicted wrench is W_j at its end (in simulation the loop
 counts whole ticks), so the tracking error equals what training computes from the recorded
-frames, bit for bit. The
+frames, bit for bit (the tracking error reads the predicted window at those samples only). The
 corrector satisfies the runtime's protocol structurally (no runtime import).
 """
 
@@ -51,18 +51,20 @@ def step_ends(window: np.ndarray, steps: int) -> np.ndarray:
     return np.asarray(window, dtype=np.float64)[::-1][::TICKS_PER_STEP][:steps][::-1]
 
 
-def corrector_features(config: ResidualConfig, wrench_window, wrench_pred_ends, chunk_actions, chunk_wrenches,
-                       chunk_step: int, proprio) -> dict[str, np.ndarray]:
-    """The corrector's inputs by name, physical units (see the module docstring). `wrench_pred_ends`
-    [H_e, 6]: the predicted wrench at the ends of the last H_e executed steps (where no prediction
-    existed, the measurement itself: zero error); unused, and may be None, for 'res_only'."""
+def corrector_features(config: ResidualConfig, inputs) -> dict[str, np.ndarray]:
+    """The corrector's inputs by name, physical units (see the module docstring), from a
+    CorrectorInputs (`inputs`: wrench_window, wrench_pred_window, chunk_actions, chunk_wrenches,
+    chunk_step, proprio). The tracking error reads `wrench_pred_window` at the ends of the last
+    H_e executed steps (where no prediction existed, the measurement itself: zero error); the
+    prediction is unused, and may be None, for 'res_only'."""
     c = config
-    out = {"wrench_window": np.asarray(wrench_window, dtype=np.float64),
-           "proprio": np.asarray(proprio, dtype=np.float64),
-           "base_actions": pad_rows(chunk_actions, chunk_step, c.preview_steps)}
+    out = {"wrench_window": np.asarray(inputs.wrench_window, dtype=np.float64),
+           "proprio": np.asarray(inputs.proprio, dtype=np.float64),
+           "base_actions": pad_rows(inputs.chunk_actions, inputs.chunk_step, c.preview_steps)}
     if c.uses_prediction:
-        out["pred_wrench"] = pad_rows(chunk_wrenches, chunk_step, c.preview_steps)
-        out["wrench_error"] = step_ends(out["wrench_window"], c.error_steps) - np.asarray(wrench_pred_ends, np.float64)
+        out["pred_wrench"] = pad_rows(inputs.chunk_wrenches, inputs.chunk_step, c.preview_steps)
+        out["wrench_error"] = step_ends(out["wrench_window"], c.error_steps) - \
+            step_ends(inputs.wrench_pred_window, c.error_steps)
     return out
 
 
@@ -142,20 +144,15 @@ class LearnedCorrector:
         """A new episode: the corrector keeps no state between calls."""
 
     # ---- the runtime's Corrector protocol ------------------------------------------------------
-    def features(self, wrench_window_filtered, wrench_pred_window, chunk_actions, chunk_wrenches, chunk_step,
-                 proprio) -> dict[str, np.ndarray] | None:
-        """The inputs from the runtime's windows; None when the full corrector lacks a wrench prediction."""
+    def features(self, inputs) -> dict[str, np.ndarray] | None:
+        """The network's inputs from a CorrectorInputs; None when the full corrector lacks a wrench prediction."""
         c = self.config
-        if c.uses_prediction and (wrench_pred_window is None or chunk_wrenches is None):
+        if c.uses_prediction and (inputs.wrench_pred_window is None or inputs.chunk_wrenches is None):
             return None
-        pred_ends = step_ends(wrench_pred_window, c.error_steps) if c.uses_prediction else None
-        return corrector_features(c, wrench_window_filtered, pred_ends, chunk_actions, chunk_wrenches, chunk_step,
-                                  proprio)
+        return corrector_features(c, inputs)
 
-    def step(self, wrench_window_filtered, wrench_pred_window, chunk_actions, chunk_wrenches, chunk_step,
-             proprio) -> tuple[np.ndarray, float]:
-        x = self.features(wrench_window_filtered, wrench_pred_window, chunk_actions, chunk_wrenches, chunk_step,
-                          proprio)
+    def step(self, inputs) -> tuple[np.ndarray, float]:
+        x = self.features(inputs)
         if x is None:   # a chunk without a predicted wrench cannot be corrected by the full corrector
             return np.zeros((self.config.residual_steps, self.config.action_dim)), 0.0
         return self.predict(x)

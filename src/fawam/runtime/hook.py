@@ -48,3 +48,13 @@ class CommandHook(Protocol):
     def on_command(self, command: np.ndarray | None, state: Mapping[str, Any],
                    step: StepView) -> np.ndarray | None:
         ...
+
+
+def checked_command(hook, out) -> np.ndarray | None:
+    """A hook's replacement as a float64 [6] command, or None (no replacement); anything else is an error."""
+    if out is None:
+        return None
+    a = np.asarray(out, dtype=np.float64)
+    if a.shape != (6,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"command hook {type(hook).__name__} returned {out!r}, not a finite [6] command")
+    return a

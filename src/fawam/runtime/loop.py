@@ -34,11 +34,13 @@ with summary["error"] = {"reason": "policy_hung", ...}, the robot held. The loop
 the policy past a deadline: not during the rollout, not at its end, not in `close()`; a call
 still running then is left on its thread (ChunkWorker) and the next `run()` refuses to start
 (PolicyHungError) unless it returns within one more deadline.
+
+This module keeps the tick and the chunk lifecycle; the sample window, the predicted wrench aligned
+to it and the corrector's inputs are fawam.runtime.sensing's, the per-tick trace fawam.runtime.trace's.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -47,19 +49,17 @@ from typing import Any
 
 import numpy as np
 
-from fawam.files import to_jsonable
 from fawam.runtime.config import RuntimeConfig
-from fawam.runtime.corrector import NullCorrector, apply_residual, gate_fires
+from fawam.runtime.corrector import NullCorrector, Residual, apply_residual, call_corrector
 from fawam.runtime.events import EventLog
-from fawam.runtime.hook import StepView
-from fawam.runtime.policy import ChunkWorker, PolicyHungError, reset_policy
-from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk, check_residual
+from fawam.runtime.hook import StepView, checked_command
+from fawam.runtime.policy import ChunkWorker, PolicyHungError, reset_policy, snapshot
+from fawam.runtime.safety import SafetyConfig, SafetyLayer, check_chunk
+from fawam.runtime.sensing import Sensing
 from fawam.runtime.splice import blend_splice
-from fawam.runtime.summary import rollout_summary
+from fawam.runtime.summary import COUNTS, Rollout, rollout_summary, write_summary
 from fawam.runtime.timing import ChunkTiming
-
-TRACE_KEYS = ("t_s", "base", "executed", "command", "corrected", "hooked", "chunk_id", "step", "sample_t_s",
-              "wrench_filtered", "proprio")
+from fawam.runtime.trace import Trace
 
 
 @dataclass
@@ -70,30 +70,6 @@ class Chunk:
     wrenches: np.ndarray | None    # [T, 6]
     start_tick: int
     obs_time_s: float              # loop clock at the observation
-
-
-@dataclass
-class Residual:
-    chunk_id: int
-    step: int                      # chunk step of the corrector call: row j applies to step + j
-    rows: np.ndarray | None        # [H_r, 6] as applied (capped), None when the gate did not fire
-
-
-@dataclass
-class Rollout:
-    summary: dict
-    events: list[dict]
-    trace: dict[str, np.ndarray] | None = None
-    log_dir: Path | None = None
-
-
-def _snapshot(obs):
-    """A deep copy of the observation for the worker thread (robots may reuse buffers)."""
-    if isinstance(obs, dict):
-        return {k: _snapshot(v) for k, v in obs.items()}
-    if isinstance(obs, np.ndarray):
-        return obs.copy()
-    return obs
 
 
 class ControlLoop:
@@ -142,7 +118,6 @@ class ControlLoop:
             self.hook.reset()
         self._t0_robot = robot.time_s()
         self.log.start_clock()
-        self.k = 0
         self.log.emit("rollout_start", 0.0, seed=seed, options=options, config=cfg.to_dict(),
                       safety=self.safety_config.to_dict(), ticks=self.tick_of, wrench_hz=self.hz,
                       robot=type(robot).__name__, realtime=bool(robot.realtime),
@@ -167,24 +142,19 @@ class ControlLoop:
         self.log.emit("rollout_end", self._now(), status=status, summary=summary)
         self.log.close()
         if log_dir is not None:
-            (log_dir / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2))
-        trace = {k: np.array(v) for k, v in self._trace.items()} if cfg.record_trace else None
+            write_summary(log_dir, summary)
+        trace = self._trace.arrays() if cfg.record_trace else None
         return Rollout(summary, self.log.events, trace, log_dir)
 
     def _init_state(self) -> None:
-        H = self.config.wrench_window
-        # ring buffers: [H_f, 6] measured filtered wrench and the prediction at each sample's time;
-        # zeros before the first samples, as the env's obs["wrench"]
-        self._ring, self._pred_ring, self._pos = np.zeros((H, 6)), np.zeros((H, 6)), 0
-        self.obs = None
-        self.obs_tick, self.obs_time_s = -1, 0.0
+        self.k = 0
+        self.sensing = Sensing(self.config.wrench_window)
+        self.obs, self.obs_tick, self.obs_time_s = None, -1, 0.0
         self.chunk: Chunk | None = None
         self.residual: Residual | None = None
         self._hooked: np.ndarray | None = None   # the hook's command for the current action step
         self._last_base: np.ndarray | None = None  # the chunk action of the last tick that had one
-        self.next_request_tick = 0
-        self.request_tick = -1
-        self.request_obs_tick = -1
+        self.next_request_tick, self.request_tick, self.request_obs_tick = 0, -1, -1
         self.request_time_s = self.request_obs_time_s = 0.0
         self.request_misses = self.missed_in_a_row = 0   # deadlines missed by the call in flight / in a row
         self.error: dict | None = None                   # what ended the rollout early, if anything
@@ -192,33 +162,10 @@ class ControlLoop:
         self.n_requests = 0
         self.chunk_starts: list[dict] = []
         self.inference_s: list[float] = []
-        self.counts = {"wrench_samples": 0, "observations": 0, "observe_errors": 0, "chunks_applied": 0,
-                       "chunks_rejected": 0, "chunks_late": 0, "chunks_discarded": 0,
-                       "deadlines_missed": 0, "requests_deferred": 0, "corrector_calls": 0,
-                       "corrector_skipped": 0, "corrector_errors": 0, "gate_activations": 0, "ticks_with_residual": 0,
-                       "hook_calls": 0, "hook_replaced": 0}
-        self._trace = {k: [] for k in TRACE_KEYS}
+        self.counts = dict.fromkeys(COUNTS, 0)
+        self._trace = Trace()
         self._now_k, self._now_s = -1, 0.0
         self.wall_start = time.perf_counter()
-
-    def _now(self) -> float:
-        """The loop clock, fixed for the tick: simulated seconds (tick / rate) or, on a realtime
-        robot, its clock at the start of the tick."""
-        if self.robot.realtime:
-            if self._now_k != self.k:
-                self._now_k, self._now_s = self.k, self.robot.time_s() - self._t0_robot
-            return self._now_s
-        return self.k / self.hz
-
-    def _step_of(self, chunk: Chunk) -> int:
-        """Chunk step for this tick: the time elapsed since the chunk's observation, in actions
-        (whole ticks in simulation, the robot clock on hardware, where a tick can be late)."""
-        if self.robot.realtime:
-            return int(math.floor((self._now() - chunk.obs_time_s) * self.config.action_hz + 1e-9))
-        return (self.k - chunk.obs_tick) // self.tick_of["action"]
-
-    def _emit(self, kind: str, **fields) -> None:
-        self.log.emit(kind, self._now(), **fields)
 
     # ---- the tick --------------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -238,12 +185,10 @@ class ControlLoop:
             self._correct()
         base, step = self._base()
         self._last_base = base if base is not None else self._last_base
-        executed = base
-        if base is not None and self.residual is not None and self.residual.rows is not None \
-                and self.residual.chunk_id == self.chunk.id and 0 <= step - self.residual.step < len(self.residual.rows):
-            executed = apply_residual(base, self.residual.rows[step - self.residual.step])
-            self.counts["ticks_with_residual"] += 1
-        corrected = executed is not base
+        row = self.residual.row(self.chunk.id, step) if base is not None and self.residual is not None else None
+        executed = apply_residual(base, row)      # base itself when no residual row applies
+        corrected = row is not None
+        self.counts["ticks_with_residual"] += int(corrected)
         if self.hook is not None and k % t["action"] == 0:
             self._hooked = self._call_hook(executed, base, step)
         if self._hooked is not None:
@@ -254,19 +199,8 @@ class ControlLoop:
         self.robot.advance()
         sample = self._ingest(self.robot.read_wrench())
         if self.config.record_trace:
-            nan6 = np.full(6, np.nan)
-            tr = self._trace
-            tr["t_s"].append(k / self.hz)
-            tr["base"].append(nan6 if base is None else base)
-            tr["executed"].append(nan6 if executed is None else executed)
-            tr["command"].append(nan6 if command is None else command)
-            tr["corrected"].append(int(corrected))  # a fired gate's residual row was added
-            tr["hooked"].append(int(self._hooked is not None))
-            tr["chunk_id"].append(-1 if self.chunk is None else self.chunk.id)
-            tr["step"].append(step)
-            tr["sample_t_s"].append(np.nan if sample is None else sample.t_s - self._t0_robot)
-            tr["wrench_filtered"].append(nan6 if sample is None else sample.wrench_filtered)
-            tr["proprio"].append(np.full(12, np.nan) if sample is None else sample.proprio)
+            self._trace.record(k / self.hz, base, executed, command, corrected, self._hooked is not None,
+                               -1 if self.chunk is None else self.chunk.id, step, sample, self._t0_robot)
 
     def _base(self) -> tuple[np.ndarray | None, int]:
         """The chunk action for this tick (zero-order hold), or None past the chunk's end."""
@@ -280,38 +214,15 @@ class ControlLoop:
 
     # ---- sensing -------------------------------------------------------------------------------
     def _ingest(self, raw_sample, count: bool = True):
+        """Check the robot's newest read; a new valid sample enters the window (and is returned)."""
         s = self.safety.ingest(raw_sample)
         if s is None:
             return None
         self.counts["wrench_samples"] += int(count)
-        i = self._pos
-        self._ring[i] = s.wrench_filtered
-        self._pred_ring[i] = self._predicted_wrench_at(s.t_s) if self.chunk is not None and \
-            self.chunk.wrenches is not None else s.wrench_filtered
-        self._pos = (i + 1) % len(self._ring)
-        return s
-
-    def window(self, predicted: bool = False) -> np.ndarray:
-        """The last H_f samples, oldest first. # [H_f, 6]"""
-        ring, i = (self._pred_ring if predicted else self._ring), self._pos
-        return np.concatenate([ring[i:], ring[:i]])
-
-    def _predicted_wrench_at(self, t_s: float) -> np.ndarray:
-        """The active chunk's wrench prediction at the newest sample (robot time t_s): W_j is
-        expected at t_obs + (j + 1) / action_hz; linear in between, clamped at both ends. In
-        simulation the time is counted in whole ticks (the sample ends tick k), so at a step's
-        end it is W_j itself, bit for bit, as training reads it from the recorded chunk."""
         c = self.chunk
-        if self.robot.realtime:
-            x = ((t_s - self._t0_robot) - c.obs_time_s) * self.config.action_hz - 1.0
-        else:
-            x = (self.k + 1 - c.obs_tick) / self.tick_of["action"] - 1.0
-        x = float(np.clip(x, 0.0, len(c.wrenches) - 1))
-        j = int(np.floor(x))
-        f = x - j
-        if j >= len(c.wrenches) - 1 or f == 0.0:
-            return c.wrenches[j]
-        return (1.0 - f) * c.wrenches[j] + f * c.wrenches[j + 1]
+        has_pred = c is not None and c.wrenches is not None   # else the window's prediction is the measurement
+        self.sensing.push(s, *((c.wrenches, self._steps_at(c, s.t_s)) if has_pred else ()))
+        return s
 
     def _observe(self) -> None:
         try:
@@ -322,7 +233,7 @@ class ControlLoop:
             return
         if isinstance(obs, dict):
             obs = dict(obs)
-            obs["wrench"] = self.window().astype(np.float32)  # the runtime's own 120 Hz window
+            obs["wrench"] = self.sensing.window().astype(np.float32)  # the runtime's own 120 Hz window
         self.obs, self.obs_tick, self.obs_time_s = obs, self.k, self._now()
         self.counts["observations"] += 1
 
@@ -333,7 +244,7 @@ class ControlLoop:
         self.request_tick, self.request_obs_tick = self.k, self.obs_tick
         self.request_time_s, self.request_obs_time_s = self._now(), self.obs_time_s
         self.request_misses = 0
-        self.worker.submit(rid, _snapshot(self.obs))
+        self.worker.submit(rid, snapshot(self.obs))
         period = self.tick_of["chunk"]
         while self.next_request_tick <= self.k:
             self.next_request_tick += period
@@ -387,15 +298,13 @@ class ControlLoop:
             self.counts["chunks_rejected"] += 1
             self._emit("chunk_arrival", status="rejected", reason=problem, **info)
             return
-        start = self._step_of(Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k,
-                                    self.request_obs_time_s))
+        chunk = Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k, self.request_obs_time_s)
+        step = self._step_of(chunk)
         if self.config.splice_blend_steps and self._last_base is not None:
-            actions = blend_splice(actions, self._last_base, start, self.config.splice_blend_steps)
+            chunk.actions = actions = blend_splice(actions, self._last_base, step, self.config.splice_blend_steps)
         for a in (actions, wrenches):
             if a is not None:
                 a.setflags(write=False)     # handed to the corrector and the hook as is
-        chunk = Chunk(res.request_id, self.request_obs_tick, actions, wrenches, self.k, self.request_obs_time_s)
-        step = self._step_of(chunk)
         if step >= len(actions):
             self.counts["chunks_rejected"] += 1
             self._emit("chunk_arrival", status="rejected", reason=f"expired: arrived at step {step} of {len(actions)}",
@@ -411,46 +320,17 @@ class ControlLoop:
     # ---- corrector ------------------------------------------------------------------------------
     def _correct(self) -> None:
         base, step = self._base()
-        now = self.robot.time_s()
-        if base is None:
-            self.counts["corrector_skipped"] += 1
-            return
-        if not self.safety.wrench_ok(now):
+        if base is None or not self.safety.wrench_ok(self.robot.time_s()):   # no chunk action or no fresh sample
             self.counts["corrector_skipped"] += 1
             return
         c = self.chunk
-        has_pred = c.wrenches is not None
-        args = (self.window(), self.window(predicted=True) if has_pred else None, c.actions, c.wrenches, step,
-                self.safety.sample.proprio.copy())
-        t0 = time.perf_counter()
-        try:
-            out = self.corrector.step(*args)
-        except Exception as e:  # noqa: BLE001 - a failing corrector must leave the base policy running
-            out, err = None, f"{type(e).__name__}: {e}"
-        else:
-            err = None
-        call_s = time.perf_counter() - t0
+        applied, event = call_corrector(self.corrector, self.sensing.corrector_inputs(c.actions, c.wrenches, step),
+                                        self.config.tau, self.safety)
         self.counts["corrector_calls"] += 1
-        rows, gate, problem = check_residual(out) if err is None else (None, float("nan"), err)
-        if problem is not None:
-            self.counts["corrector_errors"] += 1
-            self.residual = Residual(c.id, step, None)
-            self.safety.note("residual_rejected", "ignore", problem=problem)
-            self._emit("corrector", chunk=c.id, step=step, gate=gate, kappa=0, residual_norm=None, call_s=call_s,
-                       problem=problem)
-            return
-        kappa = gate_fires(gate, self.config.tau)
-        raw_norm = math.sqrt(float(np.dot(rows.ravel(), rows.ravel())))
-        applied = None
-        if kappa:
-            self.counts["gate_activations"] += 1
-            applied, capped = self.safety.cap_residual(rows)
-            if capped:
-                self.safety.note("residual_cap", "scale", norm_before=raw_norm, norm_after=float(np.linalg.norm(applied)))
+        self.counts["corrector_errors"] += int("problem" in event)
+        self.counts["gate_activations"] += event["kappa"]
         self.residual = Residual(c.id, step, applied)
-        self._emit("corrector", chunk=c.id, step=step, gate=gate, kappa=int(kappa), residual_norm=raw_norm,
-                   residual_max_trans_m=float(np.max(np.linalg.norm(rows[:, :3], axis=1))),
-                   applied_norm=None if applied is None else float(np.linalg.norm(applied)), call_s=call_s)
+        self._emit("corrector", chunk=c.id, step=step, **event)
 
     # ---- command hook ---------------------------------------------------------------------------
     def _call_hook(self, command, base, step) -> np.ndarray | None:
@@ -460,13 +340,36 @@ class ControlLoop:
                         None if c is None else c.wrenches, None if c is None else c.obs_time_s, base)
         out = self.hook.on_command(command, self.robot.status(), view)
         self.counts["hook_calls"] += 1
-        if out is None:
-            return None
-        a = np.asarray(out, dtype=np.float64)
-        if a.shape != (6,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"command hook {type(self.hook).__name__} returned {out!r}, not a finite [6] command")
-        self.counts["hook_replaced"] += 1
-        return a
+        out = checked_command(self.hook, out)
+        self.counts["hook_replaced"] += int(out is not None)
+        return out
+
+    # ---- the clock ----------------------------------------------------------------------------
+    def _now(self) -> float:
+        """The loop clock, fixed for the tick: simulated seconds (tick / rate) or, on a realtime
+        robot, its clock at the start of the tick."""
+        if self.robot.realtime:
+            if self._now_k != self.k:
+                self._now_k, self._now_s = self.k, self.robot.time_s() - self._t0_robot
+            return self._now_s
+        return self.k / self.hz
+
+    def _step_of(self, chunk: Chunk) -> int:
+        """Chunk step for this tick: the time elapsed since the chunk's observation, in actions
+        (whole ticks in simulation, the robot clock on hardware, where a tick can be late)."""
+        if self.robot.realtime:
+            return int(math.floor((self._now() - chunk.obs_time_s) * self.config.action_hz + 1e-9))
+        return (self.k - chunk.obs_tick) // self.tick_of["action"]
+
+    def _steps_at(self, chunk: Chunk, t_s: float) -> float:
+        """Action periods from the chunk's observation to the sample at robot time t_s (counted in
+        whole ticks in simulation: the sample ends tick k)."""
+        if self.robot.realtime:
+            return ((t_s - self._t0_robot) - chunk.obs_time_s) * self.config.action_hz
+        return (self.k + 1 - chunk.obs_tick) / self.tick_of["action"]
+
+    def _emit(self, kind: str, **fields) -> None:
+        self.log.emit(kind, self._now(), **fields)
 
     # ---- end -------------------------------------------------------------------------------------
     def _drain(self) -> None:

@@ -75,6 +75,15 @@ def run_chunk(policy, request_id, obs, t_submit: float) -> ChunkResult:
     return ChunkResult(request_id, actions, wrenches, error, time.perf_counter() - t_submit)
 
 
+def snapshot(obs):
+    """A deep copy of an observation for the worker thread (robots may reuse buffers)."""
+    if isinstance(obs, dict):
+        return {k: snapshot(v) for k, v in obs.items()}
+    if isinstance(obs, np.ndarray):
+        return obs.copy()
+    return obs
+
+
 class PolicyHungError(RuntimeError):
     """The policy is still inside a predict_chunk call that missed its deadline."""
 

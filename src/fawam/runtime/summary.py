@@ -1,13 +1,31 @@
 """A rollout's summary (summary.json beside the event log, and `Rollout.summary`): how long it
 ran, what it counted, the chunks' timing and deadlines, the corrector's and the hook's use, the
 safety layer's holds and clips, the robot's final status, what ended it early (`error`, None
-when nothing did), and the configs, so every number is traceable to the run that made it."""
+when nothing did), and the configs, so every number is traceable to the run that made it;
+and `Rollout`, what `ControlLoop.run` returns."""
 
 from __future__ import annotations
 
+import json
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
+
+from fawam.files import to_jsonable
+
+COUNTS = ("wrench_samples", "observations", "observe_errors", "chunks_applied", "chunks_rejected", "chunks_late",
+          "chunks_discarded", "deadlines_missed", "requests_deferred", "corrector_calls", "corrector_skipped",
+          "corrector_errors", "gate_activations", "ticks_with_residual", "hook_calls", "hook_replaced")   # loop.counts
+
+
+@dataclass
+class Rollout:
+    summary: dict
+    events: list[dict]
+    trace: dict[str, np.ndarray] | None = None   # fawam.runtime.trace, if recorded
+    log_dir: Path | None = None
 
 
 def rollout_summary(loop, seed, status: dict, meta) -> dict:
@@ -40,3 +58,7 @@ def rollout_summary(loop, seed, status: dict, meta) -> dict:
         "status": status, "error": loop.error, "latency_aware": loop.config.latency_aware,
         "config": loop.config.to_dict(), "safety_config": loop.safety_config.to_dict(), "meta": meta,
     }
+
+
+def write_summary(log_dir: Path, summary: dict) -> None:
+    (Path(log_dir) / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2))

@@ -7,9 +7,10 @@ Appendix; SPEC 5).
 
 Data: every intervention episode of the store (fawam.collect.interventions), every 30 Hz frame a
 sample, built by the runtime corrector's own input builder
-(fawam.policies.residual_corrector.corrector_features) from the recorded chunks (the upcoming
-base actions and predicted wrenches of the current chunk, padded past its end) and the tracking
-error of the last H_e executed steps (zero before the episode's first step). Label: the
+(fawam.policies.residual_corrector.corrector_features) from a CorrectorInputs
+(fawam.runtime.corrector) as the runtime's: the recorded chunks (the upcoming base actions and
+predicted wrenches of the current chunk, padded past its end) and the tracking error of the last
+H_e executed steps (zero before the episode's first step). Label: the
 operator's gate at that frame; target: the operator's residuals of the next H_r steps (steps
 past the episode end are masked). Held out: episodes whose seed % 10 == 9 (as the world model's).
 
@@ -52,8 +53,9 @@ from fawam.data.windows import EpisodeTimeline, is_heldout
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_loss, norm_names
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
-from fawam.policies.residual_corrector import corrector_features
+from fawam.policies.residual_corrector import TICKS_PER_STEP, corrector_features
 from fawam.presets import ResidualTrainConfig
+from fawam.runtime.corrector import CorrectorInputs
 from fawam.train.data import BalancedBatches, TensorSet
 from fawam.train.stages import Stage, skipped_damaged, warn_if_nothing_held_out
 from fawam.train.trainer import run_stage
@@ -119,12 +121,19 @@ def episode_samples(path, config: ResidualConfig) -> Samples:
     # The chunk running at each frame (the last one to start applying) and the step within it.
     ci = np.searchsorted(np.asarray(ch["start_frame"], np.int64), k, side="right") - 1
     step = np.asarray(f["chunk_step"], np.int64)
-    # The predicted wrench at the ends of executed steps j = k - H_e .. k - 1; before the episode's
-    # first step the window holds zeros, and so does the prediction (zero error, as at runtime).
-    j = k[:, None] - c.error_steps + np.arange(c.error_steps)[None]                   # [T, H_e]
-    pred_ends = np.where((j >= 0)[..., None], np.asarray(f["base_wrench"], np.float64)[np.maximum(j, 0)], 0.0)
-    feats = [corrector_features(c, tl.wrench_window(t), pred_ends[t], ch["actions"][ci[t]], ch["wrenches"][ci[t]],
-                                int(step[t]), tl.proprio[t]) for t in range(T)]
+    # The predicted window: executed step j's predicted wrench (the one at its end, as the runtime's
+    # window holds it there) held over its 4 samples, for the steps j = k - n .. k - 1 the window
+    # spans; the features read it at step ends only. Before the episode's first step the window
+    # holds zeros, and so does the prediction (zero error, as at runtime).
+    pred_window = [None] * T
+    if c.uses_prediction:
+        n = -(-c.force.window // TICKS_PER_STEP)
+        j = k[:, None] - n + np.arange(n)[None]                                       # [T, n]
+        held = np.where((j >= 0)[..., None], np.asarray(f["base_wrench"], np.float64)[np.maximum(j, 0)], 0.0)
+        pred_window = np.repeat(held, TICKS_PER_STEP, axis=1)[:, -c.force.window:]   # [T, H_f, 6]
+    feats = [corrector_features(c, CorrectorInputs(tl.wrench_window(t), pred_window[t], ch["actions"][ci[t]],
+                                                   ch["wrenches"][ci[t]], int(step[t]), tl.proprio[t]))
+             for t in range(T)]
     stack = {name: np.stack([x[name] for x in feats]) for name in feats[0]}
     r = k[:, None] + np.arange(c.residual_steps)[None]                                # [T, H_r]
     mask = (r < T).astype(np.float32)
