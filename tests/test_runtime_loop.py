@@ -438,6 +438,16 @@ def test_the_runtime_talks_to_a_robot_interface_the_simulator_fits_without_impor
     assert isinstance(NullCorrector(), Corrector) and isinstance(ConstantPolicy(np.zeros(6)), ChunkPolicy)
 
 
+def test_the_simulators_sample_has_the_runtimes_sample_fields_one_for_one():
+    import dataclasses
+
+    from fawam.runtime.robot import WrenchSample
+    from fawam.sim import robot_io
+
+    assert [(f.name, f.type) for f in dataclasses.fields(robot_io.WrenchSample)] == \
+        [(f.name, f.type) for f in dataclasses.fields(WrenchSample)]
+
+
 # ---- splice blending (a variant) -------------------------------------------------------------------
 
 class Alternating:
