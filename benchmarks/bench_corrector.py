@@ -30,6 +30,7 @@ import torch
 from fawam.data.normalize import Normalizer, Stats
 from fawam.models.residual import ResidualConfig, ResidualCorrector, norm_names
 from fawam.policies.residual_corrector import LearnedCorrector
+from fawam.runtime.corrector import CorrectorInputs
 from fawam.signal import WrenchFilter
 
 TARGET_P99_MS = 1.0
@@ -60,7 +61,7 @@ def bench(corrector: LearnedCorrector, samples_per_call: int, steps: int, warmup
         window = np.concatenate([window[len(new):], new])               # the last 60 samples
         step = (i * samples_per_call // 4) % len(chunk)                 # the chunk step: 4 samples a step
         pred_window = np.concatenate([pred_window[len(new):], np.tile(wrenches[step], (len(new), 1))])
-        residual, gate = corrector.step(window, pred_window, chunk, wrenches, step, proprio)
+        residual, gate = corrector.step(CorrectorInputs(window, pred_window, chunk, wrenches, step, proprio))
         dt, dc = time.perf_counter() - t0, time.thread_time() - c0
         if i >= warmup:
             times[i - warmup], cpu[i - warmup] = dt, dc

@@ -26,9 +26,9 @@ import time
 
 import numpy as np
 
-from fawam.runtime import ConstantPolicy, ControlLoop, NullCorrector, RuntimeConfig
+from fawam.runtime import ConstantPolicy, ControlLoop, NullCorrector, RuntimeConfig, WrenchSample
 from fawam.sim import make_env
-from fawam.sim.robot_io import SimRobot, WrenchSample
+from fawam.sim.robot_io import SimRobot
 
 
 class NullRobot:
