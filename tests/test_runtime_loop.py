@@ -71,8 +71,9 @@ class FixedCorrector:
     def reset(self):
         self.calls = []
 
-    def step(self, window, pred_window, actions, wrenches, step, proprio):
-        self.calls.append((window, pred_window, actions, wrenches, step, proprio))
+    def step(self, x):
+        self.calls.append((x.wrench_window, x.wrench_pred_window, x.chunk_actions, x.chunk_wrenches, x.chunk_step,
+                           x.proprio))
         return self.residual.copy(), self.gate
 
 
@@ -435,6 +436,16 @@ def test_the_runtime_talks_to_a_robot_interface_the_simulator_fits_without_impor
     assert not [m for m in _imports(SRC / "sim" / "robot_io.py") if m.startswith("fawam.runtime")]
     assert isinstance(SimRobot(env), Robot) and isinstance(WallClockRobot(), Robot)
     assert isinstance(NullCorrector(), Corrector) and isinstance(ConstantPolicy(np.zeros(6)), ChunkPolicy)
+
+
+def test_the_simulators_sample_has_the_runtimes_sample_fields_one_for_one():
+    import dataclasses
+
+    from fawam.runtime.robot import WrenchSample
+    from fawam.sim import robot_io
+
+    assert [(f.name, f.type) for f in dataclasses.fields(robot_io.WrenchSample)] == \
+        [(f.name, f.type) for f in dataclasses.fields(WrenchSample)]
 
 
 # ---- splice blending (a variant) -------------------------------------------------------------------
