@@ -37,10 +37,11 @@ def checkpoint(tmp_path_factory):
     return save_policy(make_policy(memory_frames=2), tmp_path_factory.mktemp("ckpt") / "policy")
 
 
-def serve(spec_or_factory, spec=None, **kw) -> PolicyServer:
-    """A server on a free loopback port, on a thread: a policy spec, or (factory, ObservationSpec)."""
+def serve(spec_or_factory, spec=None, suite_version="v1", **kw) -> PolicyServer:
+    """A server on a free loopback port, on a thread: a policy spec (a scripted one planning on
+    `suite_version`), or (factory, ObservationSpec)."""
     if isinstance(spec_or_factory, str):
-        new, meta, spec = build(spec_or_factory)
+        new, meta, spec = build(spec_or_factory, suite_version)
     else:
         new, meta = spec_or_factory, {"policy": "test"}
     return PolicyServer(new, meta, spec or ObservationSpec(), port=0, **kw).start()
@@ -134,7 +135,7 @@ def test_a_scripted_policy_over_the_network_drives_the_loop_exactly_as_in_proces
 
 
 def test_eval_remote_gives_the_in_process_outcomes_on_the_same_seeds(tmp_path):
-    server = serve("scripted:privileged")
+    server = serve("scripted:privileged", suite_version="v0")        # _cmd evaluates on v0
     try:
         remote = run_eval(_cmd(tmp_path / "remote", policy=None, remote=server.url))
     finally:
@@ -145,6 +146,20 @@ def test_eval_remote_gives_the_in_process_outcomes_on_the_same_seeds(tmp_path):
     assert strip(remote) == strip(here) and len(strip(here)) == 4
     assert remote["checkpoint_ids"] == here["checkpoint_ids"] and remote["config"]["remote"] == server.url
     assert "remote" not in here["config"]
+
+
+def test_eval_remote_refuses_a_server_of_another_suite(tmp_path):
+    # A scripted server plans with its suite's robot (v1's expert force gain is not v0's): its
+    # chunks on a v0 robot would be another policy's, so eval names the mismatch before any episode.
+    server = serve("scripted:privileged", suite_version="v1")
+    try:
+        with RemotePolicy(server.url) as remote:
+            assert remote.metadata["suite_version"] == "v1"
+        with pytest.raises(ValueError, match="suite v1.*on v0 needs --other-suite"):
+            run_eval(_cmd(tmp_path / "remote", policy=None, remote=server.url))
+        assert not (tmp_path / "remote").exists()
+    finally:
+        server.stop()
 
 
 CLIENT = """

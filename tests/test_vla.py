@@ -173,6 +173,18 @@ def test_fawam_train_stage_vla_writes_a_checkpoint_the_policy_loader_recognises(
     np.testing.assert_array_equal(policy.predict_chunk(obs_from_store(trained))[0], actions)   # seeded
 
 
+@pytest.mark.parametrize("force", ["none", "tavla"])
+def test_fawam_serve_builds_a_vla_checkpoint_with_its_metadata(trained, force):
+    from fawam.serving.command import build
+
+    path = trained / "run" / f"vla_{force}" / "final"
+    new, meta, spec = build(str(path))
+    assert meta["predicts_wrench"] == (force == "tavla") and meta["chunk_len"] == 8
+    assert meta["suite_version"] == read_config(path)["data"].get("suite_version", "v0")
+    actions, wrench = new().predict_chunk(obs_from_store(trained))
+    assert actions.shape == (8, 6) and (wrench is not None) == (force == "tavla")
+
+
 @pytest.mark.parametrize("force, ignores", [("none", True), ("forcevla", False)])
 def test_a_vision_only_vla_ignores_the_wrench(trained, force, ignores):
     policy = VlaPolicy.from_pretrained(trained / "run" / f"vla_{force}" / "final")

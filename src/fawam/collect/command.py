@@ -71,7 +71,7 @@ class InterventionOptions:
     interventions: bool = field(default=False, metadata=_help(
         "collect intervention episodes: the policy runs, the simulated operator corrects it"))
     policy: str = field(default="scripted:noisy", metadata=_help(
-        "chunk policy: a FawamPolicy checkpoint directory or scripted:<mode>"))
+        "chunk policy: a policy checkpoint directory (FAWAM or a VLA baseline) or scripted:<mode>"))
     intervention_root: str = field(default=INTERVENTIONS_ROOT, metadata=_help(
         "episode store of intervention episodes (never the demonstrations')"))
     images: bool | None = field(default=None, metadata=_help(

@@ -68,7 +68,7 @@ class EvalCommand:
 
     def validate(self) -> None:
         if bool(self.policy) == bool(self.remote):
-            raise ValueError("give --policy (a FawamPolicy checkpoint directory or scripted:<mode>) or --remote "
+            raise ValueError("give --policy (a policy checkpoint directory or scripted:<mode>) or --remote "
                              "(ws://host:port of a policy server), one of them")
         if self.remote and not self.remote.startswith(("ws://", "wss://")):
             raise ValueError(f"--remote must be ws://host:port or wss://host:port, got {self.remote!r}")
@@ -105,17 +105,24 @@ def episode_config(cmd: EvalCommand, checkpoint_ids: dict, runtime: RuntimeConfi
 
 def with_suite_version(cmd: EvalCommand) -> EvalCommand:
     """`cmd` with its suite version decided: the one asked for, else the policy's training suite
-    (a checkpoint trained before the suite had versions: v0), else the default. A checkpoint is
-    evaluated on another suite than its training one only with `other_suite`."""
+    (a checkpoint trained before the suite had versions: v0; a policy server's: the one its
+    metadata names), else the default. A policy is evaluated on another suite than its own only
+    with `other_suite`."""
     import dataclasses
 
     from fawam.policies.load import policy_suite_version
 
-    trained = None if cmd.remote else policy_suite_version(cmd.policy)
+    if cmd.remote:
+        from fawam.runtime.remote import RemotePolicy
+
+        with RemotePolicy(cmd.remote) as remote:
+            trained = remote.metadata.get("suite_version")
+    else:
+        trained = policy_suite_version(cmd.policy)
     version = cmd.suite_version or trained or DEFAULT_SUITE_VERSION
     if trained is not None and version != trained and not cmd.other_suite:
-        raise ValueError(f"the policy {cmd.policy} was trained on suite {trained}; evaluating it on {version} "
-                         "needs --other-suite")
+        raise ValueError(f"the policy {cmd.policy or cmd.remote} is of suite {trained} (its training suite, or the "
+                         f"one a scripted server plans on); evaluating it on {version} needs --other-suite")
     return dataclasses.replace(cmd, suite_version=version)
 
 

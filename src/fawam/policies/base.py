@@ -12,7 +12,8 @@ A policy type is one subclass naming
     check_fits      (preset, windows) -> None, a ValueError naming what does not fit
     build_models    preset -> fresh networks {prefix: module}
 
-and its `predict_chunk(obs) -> (actions [T, 6], wrench [T, 6] or None)` in physical units.
+and its `predict_chunk(obs) -> (actions [T, 6], wrench [T, 6] or None)` in physical units, with
+`predicts_wrench` saying which.
 """
 
 from __future__ import annotations

@@ -71,6 +71,10 @@ class FawamPolicy(ChunkPolicy):
     check_fits = staticmethod(check_compatible)
     build_models = staticmethod(build_models)
 
+    @property
+    def predicts_wrench(self) -> bool:
+        return bool(self.preset.action.predict_wrench)
+
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: forget the memory frames and re-seed the sampler."""
         super().reset(seed)

@@ -53,6 +53,10 @@ class VlaPolicy(ChunkPolicy):
     check_fits = staticmethod(check_fits)
     build_models = staticmethod(build_models)
 
+    @property
+    def predicts_wrench(self) -> bool:
+        return bool(self.preset.vla.predict_wrench)       # TA-VLA-style: its chunk carries the wrench
+
     @torch.inference_mode()
     def predict_chunk(self, obs) -> tuple[np.ndarray, np.ndarray | None]:
         o = self.check(obs)
