@@ -2,6 +2,13 @@
 clip, AdamW step), chained ae -> video -> action on a few episodes of the store.
 
     python benchmarks/bench_train.py --preset small --data data/demos --threads 2
+    python benchmarks/bench_train.py --profile --preset small --data data/demos --out /tmp/prof
+
+--profile: where each step's time goes (benchmarks/train_profile.py: data assembly, the frozen
+video model, the trained network's forward and backward, the optimiser, the all-reduce) for the
+stages ae, video, action and the three VLA variants, in one process of `--threads` threads and in
+two gloo processes of one thread (`accelerate launch`), in one run; the table is printed and
+written to <out>/profile.json.
 
 The first `--warmup` steps are excluded. The numbers size the `small` preset's step counts
 (fawam.presets.TRAIN_PRESETS) for the <= 45 min budget of stages 0-2 on 2 cores. The machine's
@@ -12,8 +19,11 @@ import argparse
 import csv
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import torch
 
@@ -30,7 +40,11 @@ def main():
     ap.add_argument("--steps", type=int, default=12)
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
+    ap.add_argument("--profile", action="store_true", help="the per-part profile of every stage and VLA variant")
+    ap.add_argument("--layout", default=None, help=argparse.SUPPRESS)   # set for the launched processes
     args = ap.parse_args()
+    if args.profile:
+        return profile(args)
     torch.set_num_threads(args.threads)
     out = args.out or tempfile.mkdtemp(prefix="bench_train_")
     report = {"preset": args.preset, "threads": args.threads, "load_avg_1min_start": os.getloadavg()[0],
@@ -56,5 +70,84 @@ def main():
     print(json.dumps(report, indent=1))
 
 
+# ---- --profile ---------------------------------------------------------------------------------
+
+PROFILED = (("ae", "none"), ("video", "none"), ("action", "none"), ("vla", "none"), ("vla", "forcevla"),
+            ("vla", "tavla"))
+
+
+def _opts(args, stage, force="none", run_name=None, steps=None):
+    from fawam.train.stages import RunOptions
+
+    return RunOptions(stage=stage, preset=args.preset, data=args.data, out=args.out, vla_force=force,
+                      run_name=run_name, max_episodes_per_task=args.episodes_per_task,
+                      overrides={"log_every": 1, "ckpt_every": 10**6, "eval_every": 0,
+                                 **({"steps": steps} if steps else {})})
+
+
+def _profile_layout(args) -> dict:
+    """This process's share of one layout: every profiled stage on the upstream checkpoints."""
+    from train_profile import profile_stage
+
+    out = {}
+    for stage, force in PROFILED:
+        name = stage if stage != "vla" else f"vla_{force}"
+        opts = _opts(args, stage, force, run_name=f"profile_{args.layout}_{name}")
+        out[name] = profile_stage(name, opts, args.steps, args.warmup)
+    return out
+
+
+def profile(args) -> int:
+    from train_profile import DATA_PARTS, PARTS, write_rank
+
+    if args.out is None:
+        args.out = tempfile.mkdtemp(prefix="bench_train_profile_")
+    out = Path(args.out)
+    if args.layout:                                     # a launched process: measure and write
+        torch.set_num_threads(1)
+        write_rank(out / f"profile_{args.layout}.json", _profile_layout(args))
+        return 0
+    from fawam.train.trainer import run_stage
+
+    for stage in ("ae", "video"):                       # upstream checkpoints (a few steps each suffice)
+        if not (out / stage / "final").is_dir():
+            from fawam.train.stages import build_stage
+
+            opts = _opts(args, stage, steps=4)
+            run_stage(build_stage(opts), opts.run_dir, progress=False)
+    if not (out / "action" / "final").is_dir():
+        from fawam.train.stages import build_stage
+
+        opts = _opts(args, "action", steps=2)
+        run_stage(build_stage(opts), opts.run_dir, progress=False)
+    load0 = os.getloadavg()[0]
+    torch.set_num_threads(args.threads)
+    args.layout = f"1x{args.threads}"
+    layouts = {args.layout: _profile_layout(args)}
+    here = Path(__file__).resolve()
+    cmd = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2",
+           "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
+           "--main_process_port", str(29650 + os.getpid() % 1000), str(here), "--profile", "--layout", "2x1",
+           "--preset", args.preset, "--data", args.data, "--out", str(out), "--steps", str(args.steps),
+           "--warmup", str(args.warmup), "--episodes-per-task", str(args.episodes_per_task)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(here.parent), os.environ.get("PYTHONPATH", "")])}
+    subprocess.run(cmd, check=True, env=env)
+    layouts["2x1"] = json.loads((out / "profile_2x1.json").read_text())
+    report = {"preset": args.preset, "torch": torch.__version__, "steps": args.steps, "warmup": args.warmup,
+              "load_avg_1min_start": load0, "load_avg_1min_end": os.getloadavg()[0], "layouts": layouts}
+    (out / "profile.json").write_text(json.dumps(report, indent=1))
+    print(f"median ms per step (share of the step); preset {args.preset}, {args.steps} steps after {args.warmup}")
+    head = ["stage", "layout", "batch", "it/s", "data", *PARTS]
+    print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for name in layouts[next(iter(layouts))]:
+        for layout, res in layouts.items():
+            r = res[name]
+            cells = [f"{1000 * r[p]:.0f} ({100 * r[p] / r['total']:.0f}%)" for p in PARTS]
+            data = sum(r[p] for p in DATA_PARTS)
+            print(f"| {name} | {layout} | {r['batch_size']} | {r['steps_per_s']:.2f} | "
+                  f"{1000 * data:.0f} ({100 * data / r['total']:.0f}%) | " + " | ".join(cells) + " |")
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -47,11 +47,11 @@ def test_collect_takes_a_repeated_task_and_out_as_root(monkeypatch):
     calls = _record_calls(monkeypatch, demos, "collect")
     assert main(["collect", "--task", "wipe_vase", "--task", "pivot_box", "--episodes", "4", "--out", "d",
                  "--first-seed", "7", "--workers", "3", "--mode", "noisy", "--image-width", "64",
-                 "--image-height", "48", "--perturbation", "--action-noise-m", "0.004"]) == 0
+                 "--image-height", "48", "--perturbation", "--action-noise-m", "0.004", "--suite-version", "v0"]) == 0
     assert [c["task"] for c in calls] == ["wipe_vase", "pivot_box"]
     assert calls[0] == {"task": "wipe_vase", "episodes": 4, "root": "d", "workers": 3, "first_seed": 7,
                         "mode": "noisy", "image_width": 64, "image_height": 48, "perturbation": True,
-                        "progress": True, "repair": False, "action_noise_m": 0.004}
+                        "progress": True, "repair": False, "action_noise_m": 0.004, "suite_version": "v0"}
 
 
 def test_collect_interventions_reads_the_registry_for_episodes_and_seeds(monkeypatch):

@@ -22,6 +22,7 @@ DEFAULT_SUITE_VERSION = "v1"
 PHYSICS_HZ = 480.0
 WRENCH_HZ = 120.0
 CONTROL_HZ = 30.0                                   # frames, proprioception, one action per step
+CHUNK_LEN = 30                                      # T: actions per chunk, 1 s at CONTROL_HZ (the paper's)
 STEPS_PER_WRENCH = int(PHYSICS_HZ // WRENCH_HZ)     # 4
 WRENCH_PER_CONTROL = int(WRENCH_HZ // CONTROL_HZ)   # 4
 

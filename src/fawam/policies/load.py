@@ -103,12 +103,12 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
 
 def policy_chunk_len(spec: str) -> int:
     """Actions per chunk of a policy: a checkpoint's training windows; a scripted policy's the
-    runtime's default (30: 1 s)."""
+    suite's (fawam.suite.CHUNK_LEN, the runtime's default: 30, 1 s)."""
     kind, arg = parse_policy_spec(spec)
     if kind == SCRIPTED_PREFIX:
-        from fawam.runtime.config import RuntimeConfig
+        from fawam.suite import CHUNK_LEN
 
-        return RuntimeConfig.chunk_len
+        return CHUNK_LEN
     from fawam.policies.checkpoint import read_config
 
     return int(read_config(existing_checkpoint(arg))["windows"]["chunk_len"])

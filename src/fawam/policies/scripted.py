@@ -32,9 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fawam.runtime.config import RuntimeConfig
 from fawam.sim.experts import EXPERT_MODES
-from fawam.suite import rotation_matrix
+from fawam.suite import CHUNK_LEN, rotation_matrix
 
 SCRIPTED_PREFIX = "scripted"
 ANCHORED = "anchored"
@@ -74,7 +73,7 @@ class _PlannedTool:
 class ScriptedChunkPolicy:
     """A task's scripted expert (fawam.sim.experts) as an open-loop chunk policy."""
 
-    def __init__(self, env, mode: str = "noisy", seed: int | None = None, chunk_len: int = RuntimeConfig.chunk_len):
+    def __init__(self, env, mode: str = "noisy", seed: int | None = None, chunk_len: int = CHUNK_LEN):
         from fawam.sim import make_expert
 
         if chunk_len < 1:

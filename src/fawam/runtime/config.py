@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from fawam.suite import CHUNK_LEN
+
 DEADLINE_GRACE_S = 0.5     # the default deadline's margin over the chunk period / horizon
 
 
@@ -26,7 +28,7 @@ class RuntimeConfig:
     corrector_hz: float = 10.0          # the paper's 10 Hz; any divisor of the wrench rate up to it
     obs_hz: float = 30.0                # cameras + proprio
     action_hz: float = 30.0             # rate of the chunk's actions
-    chunk_len: int = 30                 # T: actions per chunk (1 s at 30 Hz)
+    chunk_len: int = CHUNK_LEN          # T: actions per chunk (1 s at 30 Hz; fawam.suite)
     chunk_period_s: float | None = None  # time between chunk requests; None = chunk_len / action_hz
     tau: float = 0.8                    # gate threshold: kappa = 1 iff gate > tau
     latency_aware: bool = False         # simulated robots: inference costs its measured wall time

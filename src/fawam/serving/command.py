@@ -35,7 +35,8 @@ class ServeCommand:
     policy: str | None = field(default=None, metadata={
         "help": "a policy checkpoint directory (FAWAM or a VLA baseline) or scripted:<mode> (required)"})
     suite_version: str = field(default=DEFAULT_SUITE_VERSION, metadata={
-        "help": f"the suite a scripted policy plans on ({', '.join(SUITE_VERSIONS)}); a checkpoint's is its training suite"})
+        "help": f"the suite a scripted policy plans on ({', '.join(SUITE_VERSIONS)}); "
+                "a checkpoint's is its training suite"})
     host: str = field(default="127.0.0.1", metadata={"help": "address to bind (0.0.0.0: every interface)"})
     port: int = field(default=8000, metadata={"help": "TCP port (0: any free one)"})
     api_key_file: str | None = field(default=None, metadata={
