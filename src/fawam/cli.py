@@ -189,6 +189,14 @@ def _cmd_viz(args) -> int:
     return 0
 
 
+def _command(sub, name: str, help: str, doc: str | None, options: type, func) -> argparse.ArgumentParser:
+    """A subcommand whose options are one command dataclass's fields, its module's docstring as its --help."""
+    s = sub.add_parser(name, help=help, description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_options(s, options, set())
+    s.set_defaults(func=func)
+    return s
+
+
 def build_parser() -> argparse.ArgumentParser:
     from fawam.presets import ResidualTrainConfig, StageConfig
     from fawam.train.command import TrainCommand
@@ -229,41 +237,29 @@ def build_parser() -> argparse.ArgumentParser:
     from fawam.eval import run as eval_run
     from fawam.eval.config import EvalCommand
 
-    s = sub.add_parser("eval", help="closed-loop success rates of a policy (+ corrector) through the runtime, "
-                                    "on held-out evaluation seeds", description=eval_run.__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_options(s, EvalCommand, set())
-    s.set_defaults(func=_cmd_eval)
+    _command(sub, "eval", "closed-loop success rates of a policy (+ corrector) through the runtime, on held-out "
+             "evaluation seeds", eval_run.__doc__, EvalCommand, _cmd_eval)
 
     from fawam.reproduce import command as reproduce_command
 
-    s = sub.add_parser("reproduce", help="the paper's experiments in simulation, step by step and resumable "
-                                         "(collect, train every variant, correctors, evaluations), then report.md",
-                       description=reproduce_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_options(s, reproduce_command.ReproduceCommand, set())
-    s.set_defaults(func=_cmd_reproduce)
+    _command(sub, "reproduce", "the paper's experiments in simulation, step by step and resumable (collect, train "
+             "every variant, correctors, evaluations), then report.md", reproduce_command.__doc__,
+             reproduce_command.ReproduceCommand, _cmd_reproduce)
 
     from fawam.serving import command as serve_command
 
-    s = sub.add_parser("serve", help="serve a policy over a websocket (openpi's protocol) to robot-side clients",
-                       description=serve_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_options(s, serve_command.ServeCommand, set())
-    s.set_defaults(func=_cmd_serve)
+    _command(sub, "serve", "serve a policy over a websocket (openpi's protocol) to robot-side clients",
+             serve_command.__doc__, serve_command.ServeCommand, _cmd_serve)
 
     from fawam.robots.franka import command as run_command
 
-    s = sub.add_parser("run", help="a policy on a real robot (a Franka through franky-control) through the runtime; "
-                                   "--dry-run prints the first chunk without moving",
-                       description=run_command.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_options(s, run_command.RunCommand, set())
-    s.set_defaults(func=_cmd_run)
+    _command(sub, "run", "a policy on a real robot (a Franka through franky-control) through the runtime; "
+             "--dry-run prints the first chunk without moving", run_command.__doc__, run_command.RunCommand, _cmd_run)
 
     from fawam.data import lerobot_export, lerobot_import
 
-    s = sub.add_parser("export-lerobot", help="write an episode store as a LeRobot v3.0 dataset",
-                       description=lerobot_export.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_options(s, lerobot_export.ExportLerobotCommand, set())
-    s.set_defaults(func=_cmd_export_lerobot)
+    _command(sub, "export-lerobot", "write an episode store as a LeRobot v3.0 dataset", lerobot_export.__doc__,
+             lerobot_export.ExportLerobotCommand, _cmd_export_lerobot)
 
     s = sub.add_parser("import-lerobot", help="read a LeRobot v3.0 dataset with a force/torque feature into an "
                        "episode store", description=lerobot_import.__doc__,
