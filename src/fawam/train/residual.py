@@ -55,6 +55,7 @@ from fawam.models.residual import ResidualConfig, ResidualCorrector, corrector_l
 from fawam.policies.checkpoint import CheckpointMismatchError, load_modules, read_config, read_normalizer, weights_id
 from fawam.policies.residual_corrector import TICKS_PER_STEP, corrector_features
 from fawam.presets import ResidualTrainConfig
+from fawam.runtime.config import RuntimeConfig
 from fawam.runtime.corrector import CorrectorInputs
 from fawam.train.data import BalancedBatches, TensorSet
 from fawam.train.stages import Stage, skipped_damaged, warn_if_nothing_held_out
@@ -62,7 +63,7 @@ from fawam.train.trainer import run_stage
 
 STAGE = "residual"
 ENCODER_PREFIX = "action.force_encoder"      # where a stage-2 checkpoint keeps Enc_f
-TAU_REPORT = 0.8                             # gate metrics at the paper's threshold
+TAU_REPORT = RuntimeConfig.tau               # gate metrics at the paper's threshold (the runtime's default)
 VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precision", "val_gate_recall")
 
 
