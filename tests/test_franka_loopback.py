@@ -5,6 +5,7 @@ and logged. Skips, naming the reason, where the `franka` extra did not install o
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -74,6 +75,15 @@ def _events(rollout, kind, reason=None):
     return [e for e in rollout.events if e["event"] == kind and (reason is None or e.get("reason") == reason)]
 
 
+def _show(rollout, *reasons):
+    """The event lines a fault leaves in events.jsonl (the first of each reason; the end's status
+    and error), printed for the record: `pytest -rP` shows them."""
+    for reason in reasons:
+        print(json.dumps(next(e for e in rollout.events if e.get("reason") == reason or e["event"] == reason)))
+    end = rollout.events[-1]
+    print(json.dumps({"event": end["event"], "status": end["status"], "error": end["summary"].get("error")}))
+
+
 def test_a_square_of_targets_is_tracked(robot):
     policy = SquarePolicy(side_m=0.04, speed_m_s=0.04, dwell_s=0.5)
     n0 = len(robot.tick_wall_s)
@@ -100,6 +110,7 @@ def test_a_hung_policy_leaves_the_arm_held_and_logged(robot):
             out = loop.run(duration_s=10.0)
     finally:
         policy.release.set()
+    _show(out, "chunk_deadline")
     assert out.summary["error"]["reason"] == "policy_hung"
     assert _events(out, "safety", "no_chunk") and _events(out, "chunk_deadline")
     last = out.trace["proprio"][-30:, :3]
@@ -116,6 +127,7 @@ def test_a_target_outside_the_workspace_is_clipped_and_held(robot):
     with ControlLoop(robot, Hold([0.15, 0, 0, 0, 0, 0]), config=RuntimeConfig(record_trace=True),
                      safety=safety) as loop:
         out = loop.run(duration_s=2.0)
+    _show(out, "workspace")
     assert _events(out, "safety", "workspace")
     assert np.nanmax(out.trace["command"][:, 0]) <= hi[0] + 1e-9
     assert out.trace["proprio"][-1, 0] <= hi[0] + 0.005
@@ -128,6 +140,7 @@ def test_a_killed_simulator_is_a_logged_hold_and_a_fault(robot, sim):
     with ControlLoop(robot, Hold(), config=RuntimeConfig(record_trace=True)) as loop:
         out = loop.run(duration_s=10.0)
     assert time.monotonic() - t0 < 4.0
+    _show(out, "wrench_stale")
     assert _events(out, "safety", "wrench_stale")
     fault = out.events[-1]["status"]["fault"]
     assert out.events[-1]["event"] == "rollout_end" and fault["kind"] in ("state_stale", "connection_lost"), fault
