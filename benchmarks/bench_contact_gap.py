@@ -16,6 +16,10 @@ Targets on v1 (issue 19): chunk `anchored` <= 50 % averaged over the tasks; `pri
 resume; the table and every episode outcome go to OUT/contact_gap.json.
 
     python benchmarks/bench_contact_gap.py --episodes 20 --out outputs/contact_gap
+    python benchmarks/bench_contact_gap.py --merge A/contact_gap.json B/contact_gap.json --out outputs/gap
+
+--merge joins the rows of runs made apart (one suite or setting each, in parallel) into one table,
+v0 before v1, demo before chunk; each run's commit and seeds are kept beside it.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ import json
 import time
 from pathlib import Path
 
+from fawam.data.store import provenance
 from fawam.eval.config import EvalCommand
 from fawam.eval.run import run_eval
 from fawam.eval.stats import wilson_interval
@@ -52,9 +57,12 @@ def main() -> None:
     p.add_argument("--first-seed", type=int, default=FIRST_SEED)
     p.add_argument("--workers", type=int, default=2, help="worker processes of the chunk evaluations")
     p.add_argument("--out", default="outputs/contact_gap")
+    p.add_argument("--merge", nargs="+", metavar="JSON", help="join these runs' contact_gap.json into one table")
     args = p.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.merge:
+        return merge([Path(m) for m in args.merge], out)
     seeds = range(args.first_seed, args.first_seed + args.episodes)
     rows: dict[str, dict] = {}
     for suite in args.suites:
@@ -74,19 +82,36 @@ def main() -> None:
                                                  for e in info["episodes"] if e["task"] == t] for t in args.tasks}
             print(f"{suite} chunk {mode:12s} [{time.perf_counter() - t0:.0f} s]", flush=True)
 
-    header = f"| suite | setting | mode | {' | '.join(args.tasks)} | mean over tasks | failures |"
+    table = gap_table(rows, args.tasks)
+    print(table)
+    (out / "contact_gap.json").write_text(json.dumps({"seeds": {"first": args.first_seed, "per_task": args.episodes},
+                                                      "argv": vars(args), **provenance(), "rows": rows,
+                                                      "table": table}, indent=1))
+
+
+def gap_table(rows: dict, tasks) -> str:
+    """Markdown: one row per suite/setting/mode, successes per task with Wilson intervals."""
+    header = f"| suite | setting | mode | {' | '.join(tasks)} | mean over tasks | failures |"
     lines = [header, "|" + "---|" * (header.count("|") - 1)]
     for key, per_task in rows.items():
         suite, setting, mode = key.split("/")
         ks = {t: sum(r["success"] for r in recs) for t, recs in per_task.items()}
         n = sum(len(recs) for recs in per_task.values())
         reasons = collections.Counter(r["failure_reason"] for recs in per_task.values() for r in recs if not r["success"])
-        lines.append(f"| {suite} | {setting} | {mode} | " + " | ".join(cell(ks[t], len(per_task[t])) for t in args.tasks)
+        lines.append(f"| {suite} | {setting} | {mode} | " + " | ".join(cell(ks[t], len(per_task[t])) for t in tasks)
                      + f" | {cell(sum(ks.values()), n)} | {dict(reasons)} |")
-    table = "\n".join(lines)
+    return "\n".join(lines)
+
+
+def merge(paths: list[Path], out: Path) -> None:
+    runs = [json.loads(p.read_text()) for p in paths]
+    rows = {k: v for run in runs for k, v in run["rows"].items()}
+    rows = {k: rows[k] for k in sorted(rows, key=lambda k: (k.split("/")[0], k.split("/")[1] != "demo"))}
+    tasks = list(next(iter(rows.values())))
+    table = gap_table(rows, tasks)
     print(table)
-    (out / "contact_gap.json").write_text(json.dumps({"seeds": {"first": args.first_seed, "per_task": args.episodes},
-                                                      "rows": rows, "table": table}, indent=1))
+    sources = [{"file": str(p), **{k: r.get(k) for k in ("seeds", "git_commit", "git_dirty")}} for p, r in zip(paths, runs)]
+    (out / "contact_gap.json").write_text(json.dumps({"sources": sources, "rows": rows, "table": table}, indent=1))
 
 
 if __name__ == "__main__":
