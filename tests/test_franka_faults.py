@@ -180,3 +180,17 @@ def test_the_dry_run_prints_the_first_chunk_and_the_limits_without_moving(capsys
     args = build_parser().parse_args(["run", "--robot", "franka", "--host", "h", "--policy", "ws://x:1",
                                       "--dry-run", "--camera", "wrist=0"])
     assert (args.host, args.dry_run, args.camera) == ("h", True, ["wrist=0"])
+
+
+def test_run_hands_the_policy_the_instruction_it_was_trained_on_for_the_task():
+    from types import SimpleNamespace
+
+    from fawam.robots.franka.command import RunCommand, _instruction
+
+    trained = SimpleNamespace(instructions={"erase_whiteboard": "erase the ink from the whiteboard"})
+    served = SimpleNamespace(metadata={"instructions": {"wipe_vase": "wipe the dirt off the side of the vase"}})
+    assert _instruction(RunCommand(policy="p", task="erase_whiteboard"), trained) == "erase the ink from the whiteboard"
+    assert _instruction(RunCommand(policy="ws://x:1", task="wipe_vase"), served) == "wipe the dirt off the side of the vase"
+    assert _instruction(RunCommand(policy="p"), trained) == ""
+    with pytest.raises(ValueError, match="not one the policy was trained on"):
+        _instruction(RunCommand(policy="p", task="peel_cucumber"), trained)

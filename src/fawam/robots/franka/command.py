@@ -26,7 +26,8 @@ class RunCommand:
     host: str = field(default="172.16.0.2", metadata={"help": "the robot's FCI address"})
     policy: str = field(default="", metadata={"help": "a checkpoint directory, or ws://host:port of a policy server"})
     corrector: str | None = field(default=None, metadata={"help": "a stage-3 corrector checkpoint"})
-    task: str | None = field(default=None, metadata={"help": "the task a policy server resets with"})
+    task: str | None = field(default=None, metadata={
+        "help": "the task: the policy gets its instruction (the one it was trained on), a policy server resets with it"})
     camera: tuple[str, ...] | None = field(default=None, metadata={
         "help": "NAME=DEVICE of an OpenCV camera (repeat: --camera wrist=0 --camera front=2)", "action": "append"})
     duration_s: float = field(default=30.0, metadata={"help": "rollout length in seconds"})
@@ -54,6 +55,18 @@ def _policy(cmd: RunCommand):
     return load_policy(cmd.policy, None), policy_image_size(cmd.policy)
 
 
+def _instruction(cmd: RunCommand, policy) -> str:
+    """The instruction the policy was trained on for `--task` (a checkpoint's or a server's table)."""
+    if cmd.task is None:
+        return ""
+    table = getattr(policy, "instructions", None)
+    if table is None:
+        table = getattr(policy, "metadata", {}).get("instructions") or {}
+    if cmd.task not in table:
+        raise ValueError(f"--task {cmd.task!r} is not one the policy was trained on: {sorted(table)}")
+    return table[cmd.task]
+
+
 def _cameras(cmd: RunCommand, size):
     from fawam.robots.franka.camera import OpenCVCamera
 
@@ -75,7 +88,7 @@ def run(cmd: RunCommand) -> int:
     cmd.validate()
     policy, size = _policy(cmd)
     robot = FrankaRobot(FrankaConfig(host=cmd.host, realtime=cmd.realtime, auto_recover=cmd.auto_recover,
-                                     instruction=cmd.task or ""), cameras=_cameras(cmd, size))
+                                     instruction=_instruction(cmd, policy)), cameras=_cameras(cmd, size))
     try:
         if cmd.dry_run:
             return _dry_run(robot, policy)
