@@ -62,3 +62,74 @@ def test_an_opencv_camera_without_opencv_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "cv2", None)                # as if OpenCV were not installed
     with pytest.raises(ImportError, match="opencv-python-headless"):
         OpenCVCamera("wrist", 0, (224, 224))
+
+
+class FakeRealSense:
+    """pyrealsense2's pipeline / config / frame surface, one 480 x 640 colour frame per wait."""
+
+    class stream:  # noqa: N801 - pyrealsense2's names
+        color = "color"
+
+    class format:  # noqa: N801
+        rgb8 = "rgb8"
+
+    def __init__(self, frames_ok=True):
+        self.frames_ok, self.enabled, self.started, self.stopped = frames_ok, [], False, False
+        fake = self
+
+        class Config:
+            def enable_device(self, serial):
+                fake.enabled.append(("device", serial))
+
+            def enable_stream(self, *args):
+                fake.enabled.append(("stream", *args))
+
+        class Color:
+            def __bool__(self):
+                return True
+
+            def get_data(self):
+                img = np.zeros((480, 640, 3), np.uint8)
+                img[:, 320:] = 200                                      # right half bright
+                return img
+
+        class Frames:
+            def get_color_frame(self):
+                return Color()
+
+        class Pipeline:
+            def start(self, config):
+                fake.started = True
+
+            def try_wait_for_frames(self, timeout_ms):
+                return fake.frames_ok, Frames()
+
+            def stop(self):
+                fake.stopped = True
+
+        self.config, self.pipeline = Config, Pipeline
+
+
+def test_a_realsense_camera_streams_rgb_resized_to_the_policy_and_stamped():
+    from fawam.robots.franka.camera import RealSenseCamera
+
+    rs = FakeRealSense()
+    cam = RealSenseCamera("front", "123", (128, 96), clock=lambda: 4.5, rs=rs)
+    frame = cam.read()
+    assert frame.t_s == 4.5 and frame.image.shape == (96, 128, 3) and frame.image.dtype == np.uint8
+    assert frame.image[:, :64].max() == 0 and frame.image[:, 64:].min() == 200      # left dark, right bright
+    assert ("device", "123") in rs.enabled and ("stream", "color", 640, 480, "rgb8", 30) in rs.enabled
+    cam.close()
+    assert rs.started and rs.stopped
+    rs.frames_ok = False
+    assert RealSenseCamera("front", None, (128, 96), rs=rs).read() is None      # no frame in time: None
+
+
+def test_a_realsense_camera_without_pyrealsense2_says_what_to_install(monkeypatch):
+    import sys
+
+    from fawam.robots.franka.camera import open_camera
+
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    with pytest.raises(ImportError, match="pip install pyrealsense2"):
+        open_camera("wrist", "realsense:", (128, 96))

@@ -27,9 +27,11 @@ class RunCommand:
     policy: str = field(default="", metadata={"help": "a checkpoint directory, or ws://host:port of a policy server"})
     corrector: str | None = field(default=None, metadata={"help": "a stage-3 corrector checkpoint"})
     task: str | None = field(default=None, metadata={
-        "help": "the task: the policy gets its instruction (the one it was trained on), a policy server resets with it"})
+        "help": "the task: the policy gets the instruction it was trained on for it; a policy server resets "
+                "with it"})
     camera: tuple[str, ...] | None = field(default=None, metadata={
-        "help": "NAME=DEVICE of an OpenCV camera (repeat: --camera wrist=0 --camera front=2)", "action": "append"})
+        "help": "NAME=DEVICE: an OpenCV index, URL or file, or realsense:SERIAL (repeat: --camera wrist=0 "
+                "--camera front=2)", "action": "append"})
     duration_s: float = field(default=30.0, metadata={"help": "rollout length in seconds"})
     log_dir: str = field(default="runs/franka", metadata={"help": "events.jsonl and summary.json go here"})
     realtime: Literal["enforce", "ignore"] = field(default="enforce", metadata={
@@ -68,7 +70,7 @@ def _instruction(cmd: RunCommand, policy) -> str:
 
 
 def _cameras(cmd: RunCommand, size):
-    from fawam.robots.franka.camera import OpenCVCamera
+    from fawam.robots.franka.camera import open_camera
 
     cams = []
     for spec in cmd.camera or ():
@@ -77,7 +79,7 @@ def _cameras(cmd: RunCommand, size):
             raise ValueError(f"--camera takes NAME=DEVICE (wrist=0), got {spec!r}")
         if size is None:
             raise ValueError("--camera given but the policy reads no images (its image size is unknown)")
-        cams.append(OpenCVCamera(name, int(dev) if dev.isdigit() else dev, size))
+        cams.append(open_camera(name, dev, size))
     return cams
 
 
