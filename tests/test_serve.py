@@ -155,7 +155,7 @@ def test_eval_remote_refuses_a_server_of_another_suite(tmp_path):
     try:
         with RemotePolicy(server.url) as remote:
             assert remote.metadata["suite_version"] == "v1"
-        with pytest.raises(ValueError, match="suite v1.*on v0 needs --other-suite"):
+        with pytest.raises(ValueError, match="serves suite v1; evaluating it on v0 needs --other-suite"):
             run_eval(_cmd(tmp_path / "remote", policy=None, remote=server.url))
         assert not (tmp_path / "remote").exists()
     finally:

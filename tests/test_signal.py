@@ -11,7 +11,11 @@ def test_filter_online_matches_sosfilt_sample_for_sample():
     f = WrenchFilter()
     online = np.array([f(s) for s in x])
     offline = sps.sosfilt(butterworth_sos(10.0, 120.0, 2), x, axis=0)
-    np.testing.assert_allclose(online, offline, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(online, offline)          # bit for bit: the same recurrence
+    for order in (1, 4):                                     # one section, and two
+        f = WrenchFilter(order=order)
+        np.testing.assert_array_equal(np.array([f(s) for s in x]),
+                                      sps.sosfilt(butterworth_sos(10.0, 120.0, order), x, axis=0))
 
 
 def test_filter_in_chunks_keeps_state():

@@ -42,14 +42,28 @@ class WrenchFilter:
     def reset(self) -> None:
         self._zi = np.zeros((self.sos.shape[0], 2, self.channels))  # [sections, 2, C]
 
+    def _one(self, x: np.ndarray) -> np.ndarray:
+        """One sample [C]: sosfilt's transposed direct form II recurrence, the same products and
+        sums in the same order (so bit for bit its result, tests/test_signal.py), without its
+        per-call overhead (a fifth of a simulated wrench tick)."""
+        zi = self._zi
+        for s, (b0, b1, b2, _, a1, a2) in enumerate(self.sos.tolist()):
+            y = b0 * x + zi[s, 0]
+            zi[s, 0] = b1 * x - a1 * y + zi[s, 1]
+            zi[s, 1] = b2 * x - a2 * y
+            x = y
+        return x
+
     def __call__(self, samples: np.ndarray) -> np.ndarray:
         x = np.asarray(samples, dtype=np.float64)
         single = x.ndim == 1
         x = x.reshape(-1, self.channels)  # [N, C]
         if not np.all(np.isfinite(x)):
             raise ValueError("WrenchFilter: non-finite wrench sample; refusing to corrupt the filter state")
+        if single:
+            return self._one(x[0])
         y, self._zi = sps.sosfilt(self.sos, x, axis=0, zi=self._zi)
-        return y[0] if single else y
+        return y
 
     def state_dict(self) -> dict:
         return {"zi": self._zi.copy()}

@@ -33,9 +33,24 @@ CONTACT_THRESHOLD_N = 0.5       # a normal force above this is contact ("in_cont
 POSE_EULER = "XYZ"
 
 
+_LAST_ROTATION: tuple = (None, None)     # (angles' bytes, matrix): the last call's, reused when asked again
+
+
 def rotation_matrix(angles) -> np.ndarray:
-    """[3, 3] rotation of the wrist for its hinge angles [rx, ry, rz]."""
-    return Rotation.from_euler(POSE_EULER, angles).as_matrix()
+    """[3, 3] rotation of the wrist for its hinge angles [rx, ry, rz].
+
+    A tick asks for the same pose's rotation several times (the tool frame, its contact point,
+    the sensor frame); the last answer is kept and a copy returned for the same angles, bit for
+    bit what scipy computes (one reads a (key, value) pair atomically, so threads may share it)."""
+    global _LAST_ROTATION
+    a = np.asarray(angles, dtype=np.float64)
+    key = (a.shape, a.tobytes())
+    last_key, last = _LAST_ROTATION
+    if key == last_key:
+        return last.copy()
+    R = Rotation.from_euler(POSE_EULER, a).as_matrix()
+    _LAST_ROTATION = (key, R)
+    return R.copy()
 
 
 def rotation_angles(rotation: np.ndarray) -> np.ndarray:

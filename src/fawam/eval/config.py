@@ -121,8 +121,8 @@ def with_suite_version(cmd: EvalCommand) -> EvalCommand:
         trained = policy_suite_version(cmd.policy)
     version = cmd.suite_version or trained or DEFAULT_SUITE_VERSION
     if trained is not None and version != trained and not cmd.other_suite:
-        raise ValueError(f"the policy {cmd.policy or cmd.remote} is of suite {trained} (its training suite, or the "
-                         f"one a scripted server plans on); evaluating it on {version} needs --other-suite")
+        what = f"the policy server {cmd.remote} serves" if cmd.remote else f"the policy {cmd.policy} was trained on"
+        raise ValueError(f"{what} suite {trained}; evaluating it on {version} needs --other-suite")
     return dataclasses.replace(cmd, suite_version=version)
 
 

@@ -148,6 +148,8 @@ class ContactTaskEnv(gym.Env):
                                      for g in self.tool.contact_geoms])
         if np.any(self._tool_geoms < 0):
             raise ValueError(f"{self.task_name}: tool contact geoms {self.tool.contact_geoms} not all in the model")
+        self._is_tool_geom = np.zeros(self.model.ngeom, dtype=bool)    # geom id -> is it the tool's
+        self._is_tool_geom[self._tool_geoms] = True
         self.hidden: dict[str, float] = {}
         self._renderer = None
         self._tick_contacts = None
@@ -236,9 +238,10 @@ class ContactTaskEnv(gym.Env):
         if d.ncon == 0:
             return out
         geoms = d.contact.geom  # [ncon, 2]
-        for i in np.flatnonzero(np.isin(geoms[:, 0], self._tool_geoms) ^ np.isin(geoms[:, 1], self._tool_geoms)):
+        tool = self._is_tool_geom[geoms]                               # [ncon, 2]
+        for i in np.flatnonzero(tool[:, 0] ^ tool[:, 1]):
             g1, g2 = geoms[i]
-            in1 = g1 in self._tool_geoms
+            in1 = bool(tool[i, 0])
             mujoco.mj_contactForce(m, d, int(i), f6)
             normal = d.contact.frame[i, :3]  # points from geom1 to geom2
             out.append((int(g2 if in1 else g1), float(f6[0]), (-1.0 if in1 else 1.0) * normal))

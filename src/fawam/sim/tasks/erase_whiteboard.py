@@ -8,6 +8,8 @@ Success: at least 95% of the ink cells erased. Perturbation: the board is tilted
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -30,6 +32,11 @@ TOOL_LEN_M = ERASER_DROP_M + ERASER_HALF[2]  # wrist to eraser face
 
 def board_rotation(inclination: float) -> np.ndarray:
     """Board frame to world: tilted by the inclination about the world y axis."""
+    return _board_rotation(float(inclination)).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _board_rotation(inclination: float) -> np.ndarray:      # asked every wrench tick, changed once
     return Rotation.from_euler("y", inclination).as_matrix()
 
 
