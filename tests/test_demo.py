@@ -11,10 +11,21 @@ import fawam.demo as demo
 from fawam.cli import main
 
 
+def _two_steps(monkeypatch):
+    """The demo preset with 2 steps per stage: the machinery, not the skill."""
+    import dataclasses
+
+    from fawam import presets
+
+    tp = presets.TRAIN_PRESETS[demo.DEMO_PRESET]
+    cut = {st: dataclasses.replace(tp.stage(st), steps=2, ckpt_every=2, warmup_steps=1) for st in presets.STAGES}
+    monkeypatch.setitem(presets.TRAIN_PRESETS, demo.DEMO_PRESET, dataclasses.replace(tp, **cut))
+
+
 def test_the_demo_trains_fawam_and_closes_the_loop_with_a_video(tmp_path, monkeypatch):
-    monkeypatch.setattr(demo, "DEMO_STEPS", {"ae": 2, "video": 2, "action": 2})   # the machinery, not the skill
+    _two_steps(monkeypatch)
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--demos", "10", "--no-progress"]) == 0
+    assert main(["demo", "--out", str(out), "--demos", "10", "--trials", "1", "--no-progress"]) == 0
     s = json.loads((out / "demo_summary.json").read_text())
     assert s["expert"]["success"] and (out / "erase_whiteboard.mp4").stat().st_size > 0
     f = s["fawam"]
@@ -26,7 +37,7 @@ def test_the_demo_trains_fawam_and_closes_the_loop_with_a_video(tmp_path, monkey
     # a rerun finds every step finished: nothing is collected, trained or run again
     weights = {p: load_file(p) for p in (out / "runs").rglob("final/model.safetensors")}
     assert len(weights) == 3
-    assert main(["demo", "--out", str(out), "--demos", "10", "--no-progress"]) == 0
+    assert main(["demo", "--out", str(out), "--demos", "10", "--trials", "1", "--no-progress"]) == 0
     for p, w in weights.items():
         again_w = load_file(p)
         assert set(again_w) == set(w) and all(np.array_equal(again_w[k], w[k]) for k in w)

@@ -2,18 +2,17 @@
 
 1. A scripted expert does the task once, recorded into an episode store, with a video (three
    views, wrench trace) and a wrench/contact plot (about a minute).
-2. Unless `--no-fawam`: FAWAM is trained inside the demo on a cut-down budget and closes the
-   loop on the task: `demos` noisy-geometry force-feedback demonstrations are collected, stages
-   0-2 of the `small` preset run with their step counts cut to DEMO_STEPS (about 7 minutes on 2
-   cores, against about 40 for the preset's), and the trained policy drives one held-out episode
-   (evaluation seed 1,000,000) through the runtime (`fawam eval`: 120 Hz wrench, 1 Hz chunks,
-   the safety layer). Its video shows the three views, the measured force beside the decoder's
-   predicted wrench, and the gate with its threshold.
+2. Unless `--no-fawam`: FAWAM is trained inside the demo and closes the loop on the task:
+   `demos` noisy-geometry force-feedback demonstrations are collected, stages 0-2 of the small
+   model train on them on the `demo` preset's budget (fawam.presets: 150 / 300 / 600 of small's
+   600 / 1800 / 9000 steps, about 7 minutes on 2 cores), and the trained policy drives `trials`
+   held-out episodes (evaluation seeds 1,000,000..) through the runtime (`fawam eval`: 120 Hz
+   wrench, 1 Hz chunks, the safety layer). The first one's video shows the three views, the
+   measured force beside the decoder's predicted wrench, and the gate with its threshold.
 
 Every step resumes: a rerun with the same `--out` skips the finished demonstrations, stages and
-episode. The cut-down policy is a demonstration of the machinery, not of the paper's numbers: it
-sees one task and 150 / 300 / 600 of the preset's 600 / 1800 / 9000 steps, and its outcome is
-reported as it is.
+episode. The demo's policy sees one task on a fraction of the reproduction's budget; its outcome
+is reported as it is.
 """
 
 from __future__ import annotations
@@ -23,12 +22,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fawam.presets import TRAIN_PRESETS, get_preset
 from fawam.sim.experts import EXPERT_MODES
 from fawam.suite import TASK_NAMES
 
-# Steps per stage of the demo's cut-down training (the `small` preset: 600 / 1800 / 9000).
-DEMO_STEPS = {"ae": 150, "video": 300, "action": 600}
-DEMO_STAGE = dict(log_every=10, ckpt_every=100, eval_every=100_000)
+DEMO_PRESET = "demo"          # fawam.presets: its model, windows and steps
 
 
 @dataclass
@@ -41,6 +39,7 @@ class DemoCommand:
     fawam: bool = field(default=True, metadata={
         "help": "also train FAWAM on a cut-down budget and run it closed loop (--no-fawam: the expert only)"})
     demos: int = field(default=40, metadata={"help": "demonstrations collected for the demo's FAWAM"})
+    trials: int = field(default=3, metadata={"help": "held-out episodes the demo's FAWAM runs (evaluation seeds)"})
     workers: int = field(default=2, metadata={"help": "collection and evaluation worker processes"})
     progress: bool = field(default=True, metadata={"help": "progress bars"})
 
@@ -82,21 +81,22 @@ def fawam_closed_loop(c: DemoCommand, out: Path) -> dict:
         raise RuntimeError(f"demo collection did not finish: {s}")
     timing["collect_s"] = round(time.perf_counter() - t0, 1)
     runs = out / "runs"
-    for stage, steps in DEMO_STEPS.items():
+    for stage in ("ae", "video", "action"):
         t0 = time.perf_counter()
-        cmd = TrainCommand(stage=stage, preset="small", data=str(out / "demos"), out=str(runs), tasks=(c.task,),
+        cmd = TrainCommand(stage=stage, preset=DEMO_PRESET, data=str(out / "demos"), out=str(runs), tasks=(c.task,),
                            progress=c.progress)
-        run(cmd, {**DEMO_STAGE, "steps": steps, "warmup_steps": min(50, steps // 10)})
+        run(cmd, {})
         timing[f"train_{stage}_s"] = round(time.perf_counter() - t0, 1)
     t0 = time.perf_counter()
-    ev = EvalCommand(policy=str(runs / "action" / "final"), tasks=(c.task,), trials=1, videos=1, workers=1,
-                     out=str(out / "fawam_eval"), progress=False)
+    ev = EvalCommand(policy=str(runs / "action" / "final"), tasks=(c.task,), trials=c.trials, videos=1,
+                     workers=c.workers, out=str(out / "fawam_eval"), progress=False)
     info = run_eval(ev)
     timing["closed_loop_s"] = round(time.perf_counter() - t0, 1)
-    episode = info["episodes"][0]
     videos = sorted(str(p) for p in (out / "fawam_eval").rglob("*.mp4"))
-    return {"policy": ev.policy, "demonstrations": s["complete"], "steps": DEMO_STEPS,
-            "success": episode["success"], "failure_reason": episode["failure_reason"],
+    return {"policy": ev.policy, "preset": DEMO_PRESET, "demonstrations": s["complete"],
+            "steps": {st: get_preset(TRAIN_PRESETS, DEMO_PRESET).stage(st).steps for st in ("ae", "video", "action")},
+            "successes": sum(e["success"] for e in info["episodes"]), "trials": len(info["episodes"]),
+            "episodes": [{k: e[k] for k in ("seed", "success", "failure_reason")} for e in info["episodes"]],
             "eval_info": str(Path(ev.out) / "eval_info.json"), "video": videos[0] if videos else None,
             "wall_s": timing}
 

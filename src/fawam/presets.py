@@ -81,6 +81,7 @@ WINDOW_PRESETS = {
                           latent_stride=3),
     "paper": WindowConfig(chunk_len=30, memory_frames=4, future_frames=4, memory_stride=30, future_stride=7),
 }
+WINDOW_PRESETS["demo"] = WINDOW_PRESETS["small"]          # `fawam demo`: the small model on its own budget
 
 
 # ---- model sizes --------------------------------------------------------------------------------
@@ -183,7 +184,7 @@ def _paper_model() -> ModelPreset:
 
 
 MODEL_PRESETS: dict[str, Callable[[], ModelPreset]] = {"tiny": _tiny_model, "small": _small_model,
-                                                       "paper": _paper_model}
+                                                       "paper": _paper_model, "demo": _small_model}
 
 
 def model_preset(name: str) -> ModelPreset:
@@ -399,6 +400,15 @@ TRAIN_PRESETS = {
         vla=StageConfig(lr=1.5e-4, **_PAPER_STAGE),
         action_steps=10, video_steps=10),
 }
+
+# `fawam demo`: the small model trained on one task's 40 demonstrations inside the demo, a quarter
+# to a fifteenth of small's steps (150 / 300 / 600), no held-out loss before the end. Measured on
+# 2 cores, suite v1: 3 of 3 held-out Erase boards, the whole demo about 14 minutes with its install.
+_DEMO_STEPS = {"ae": (150, 15), "video": (300, 30), "action": (600, 50), "vla": (600, 50)}
+TRAIN_PRESETS["demo"] = dataclasses.replace(TRAIN_PRESETS["small"], **{
+    st: dataclasses.replace(TRAIN_PRESETS["small"].stage(st), steps=n, warmup_steps=w, log_every=10, ckpt_every=100,
+                            eval_every=0)
+    for st, (n, w) in _DEMO_STEPS.items()})
 
 
 # ---- stage 3: the residual corrector --------------------------------------------------------------
