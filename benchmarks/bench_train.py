@@ -7,8 +7,9 @@ clip, AdamW step), chained ae -> video -> action on a few episodes of the store.
 --profile: where each step's time goes (benchmarks/train_profile.py: data assembly, the frozen
 video model, the trained network's forward and backward, the optimiser, the all-reduce) for the
 stages ae, video, action and the three VLA variants, in one process of `--threads` threads and in
-two gloo processes of one thread (`accelerate launch`), in one run; the table is printed and
-written to <out>/profile.json.
+two gloo processes of one thread (`accelerate launch`), and with `--compile` also in one process
+with the trained module under torch.compile (it needs a C++ compiler), in one run; the table is
+printed and written to <out>/profile.json.
 
 The first `--warmup` steps are excluded. The numbers size the `small` preset's step counts
 (fawam.presets.TRAIN_PRESETS) for the <= 45 min budget of stages 0-2 on 2 cores. The machine's
@@ -41,6 +42,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=2)
     ap.add_argument("--out", help="keep the runs here (default: a temporary directory)")
     ap.add_argument("--profile", action="store_true", help="the per-part profile of every stage and VLA variant")
+    ap.add_argument("--compile", action="store_true",
+                    help="with --profile: also one process with the trained module under torch.compile")
     ap.add_argument("--layout", default=None, help=argparse.SUPPRESS)   # set for the launched processes
     args = ap.parse_args()
     if args.profile:
@@ -85,15 +88,15 @@ def _opts(args, stage, force="none", run_name=None, steps=None):
                                  **({"steps": steps} if steps else {})})
 
 
-def _profile_layout(args) -> dict:
+def _profile_layout(args, compile: bool = False) -> dict:
     """This process's share of one layout: every profiled stage on the upstream checkpoints."""
     from train_profile import profile_stage
 
     out = {}
     for stage, force in PROFILED:
         name = stage if stage != "vla" else f"vla_{force}"
-        opts = _opts(args, stage, force, run_name=f"profile_{args.layout}_{name}")
-        out[name] = profile_stage(name, opts, args.steps, args.warmup)
+        opts = _opts(args, stage, force, run_name=f"profile_{args.layout}{'_compiled' if compile else ''}_{name}")
+        out[name] = profile_stage(name, opts, args.steps, args.warmup + (3 if compile else 0), compile)
     return out
 
 
@@ -124,6 +127,8 @@ def profile(args) -> int:
     torch.set_num_threads(args.threads)
     args.layout = f"1x{args.threads}"
     layouts = {args.layout: _profile_layout(args)}
+    if args.compile:
+        layouts[f"{args.layout} compiled"] = _profile_layout(args, compile=True)
     here = Path(__file__).resolve()
     cmd = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2",
            "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",

@@ -139,12 +139,16 @@ def profile_steps(trainer, steps: int, warmup: int) -> dict:
     return med
 
 
-def profile_stage(name: str, opts, steps: int, warmup: int) -> dict:
+def profile_stage(name: str, opts, steps: int, warmup: int, compile: bool = False) -> dict:
+    """`compile`: the trained module's forward (and so the frozen video model inside stage action's)
+    through torch.compile (inductor, CPU), the rest as in training; its first steps compile."""
     from fawam.train.stages import build_stage
     from fawam.train.trainer import Trainer
 
     built = build_stage(opts)
     trainer = Trainer(built, opts.run_dir, resume=False, progress=False)
+    if compile:
+        trainer.model = torch.compile(trainer.model)
     out = profile_steps(trainer, steps, warmup)
     out["trained_parameters"] = sum(p.numel() for p in trainer.params)
     out["frozen_parameters"] = sum(p.numel() for m in built.frozen.values() for p in m.parameters())
