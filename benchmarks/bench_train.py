@@ -110,19 +110,13 @@ def profile(args) -> int:
         torch.set_num_threads(1)
         write_rank(out / f"profile_{args.layout}.json", _profile_layout(args))
         return 0
+    from fawam.train.stages import build_stage
     from fawam.train.trainer import run_stage
 
-    for stage in ("ae", "video"):                       # upstream checkpoints (a few steps each suffice)
+    for stage in ("ae", "video"):      # what the profiled stages read (a few steps each suffice for timing)
         if not (out / stage / "final").is_dir():
-            from fawam.train.stages import build_stage
-
             opts = _opts(args, stage, steps=4)
             run_stage(build_stage(opts), opts.run_dir, progress=False)
-    if not (out / "action" / "final").is_dir():
-        from fawam.train.stages import build_stage
-
-        opts = _opts(args, "action", steps=2)
-        run_stage(build_stage(opts), opts.run_dir, progress=False)
     load0 = os.getloadavg()[0]
     torch.set_num_threads(args.threads)
     args.layout = f"1x{args.threads}"

@@ -403,7 +403,7 @@ TRAIN_PRESETS = {
 
 # `fawam demo`: the small model trained on one task's 40 demonstrations inside the demo, a quarter
 # to a fifteenth of small's steps (150 / 300 / 600), no held-out loss before the end. Measured on
-# 2 cores, suite v1: 3 of 3 held-out Erase boards, the whole demo about 14 minutes with its install.
+# 2 cores, suite v1: 3 of 3 held-out Erase boards, the whole demo about 13 minutes with its install.
 _DEMO_STEPS = {"ae": (150, 15), "video": (300, 30), "action": (600, 50), "vla": (600, 50)}
 TRAIN_PRESETS["demo"] = dataclasses.replace(TRAIN_PRESETS["small"], **{
     st: dataclasses.replace(TRAIN_PRESETS["small"].stage(st), steps=n, warmup_steps=w, log_every=10, ckpt_every=100,

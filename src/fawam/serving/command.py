@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fawam.serving.server import DEFAULT_MAX_MESSAGE_BYTES, ObservationSpec, PolicyServer
-from fawam.suite import CONTROL_HZ, DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES, WRENCH_HZ
+from fawam.suite import CHUNK_LEN, CONTROL_HZ, DEFAULT_SUITE_VERSION, SUITE_VERSIONS, TASK_NAMES, WRENCH_HZ
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
@@ -114,7 +114,7 @@ def build(spec: str, suite_version: str = DEFAULT_SUITE_VERSION):
     if kind == "scripted":
         from fawam.sim import env_class
 
-        meta.update(chunk_len=30, wrench_window=60, cameras=[], image_size=None, predicts_wrench=True,
+        meta.update(chunk_len=CHUNK_LEN, wrench_window=60, cameras=[], image_size=None, predicts_wrench=True,
                     tasks=list(TASK_NAMES), instructions={t: env_class(t).instruction for t in TASK_NAMES},
                     model_id=spec, needs_reset_with_task=True, suite_version=suite_version)
         return (lambda: ScriptedSession(arg, suite_version)), meta, ObservationSpec(wrench_window=60)

@@ -76,16 +76,13 @@ class OpenCVCamera:
 
 
 def _resize_rgb(rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """[H, W, 3] -> [h, w, 3] for size (w, h), by area averaging where it shrinks evenly, else nearest."""
-    w, h = size
-    H, W = rgb.shape[:2]
-    if (W, H) == (w, h):
+    """[H, W, 3] uint8 -> [h, w, 3] for size (w, h): Pillow's box filter (area averaging), as
+    OpenCVCamera's INTER_AREA; Pillow comes with matplotlib."""
+    if (rgb.shape[1], rgb.shape[0]) == tuple(size):
         return rgb
-    if H % h == 0 and W % w == 0:
-        return rgb.reshape(h, H // h, w, W // w, 3).mean(axis=(1, 3)).round().astype(np.uint8)
-    rows = (np.arange(h) * H // h)[:, None]
-    cols = (np.arange(w) * W // w)[None, :]
-    return rgb[rows, cols]
+    from PIL import Image
+
+    return np.asarray(Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8)).resize(size, Image.Resampling.BOX))
 
 
 class RealSenseCamera:
