@@ -38,8 +38,48 @@ def test_v1_draws_the_same_visible_variation_as_v0_and_records_its_hidden_one():
     infos = {v: make_env("wipe_vase", render=False, suite_version=v).reset(seed=7)[1] for v in ("v0", "v1")}
     assert infos["v0"]["variation"] == infos["v1"]["variation"] and infos["v0"]["hidden"] == {}
     h = infos["v1"]["hidden"]
-    assert set(h) == {"payload_error_kg", "grip_offset_m", *(f"friction_scale_{i}" for i in range(1, 8))}
+    assert set(h) == {"payload_error_kg", "grip_offset_m", *(f"friction_scale_{i}" for i in range(1, 8)),
+                      "mount_stiffness_n_per_m"}
     assert -0.15 <= h["payload_error_kg"] <= 0.15 and -0.012 <= h["grip_offset_m"] <= 0.012
+    assert 300.0 <= h["mount_stiffness_n_per_m"] <= 3000.0
+
+
+def test_v1_stands_the_board_on_a_spring_mount_that_v0_does_not_have():
+    """Pressed with a steady force F, the board's mount gives F / k along the board's normal."""
+    v0 = make_env("erase_whiteboard", render=False, suite_version="v0")
+    assert mujoco.mj_name2id(v0.model, mujoco.mjtObj.mjOBJ_JOINT, "board_mount") < 0
+    assert "mount_stiffness_n_per_m" not in v0.hidden_ranges and v0.mount_deflection_m() == 0.0
+    env = make_env("erase_whiteboard", render=False)
+    env.reset(seed=3, options={"variation": {"inclination_rad": 0.0, "height_m": 0.0},
+                               **hidden(mount_stiffness_n_per_m=500.0)})
+    assert env.mount_deflection_m() == pytest.approx(0.0, abs=1e-4)     # gravity-compensated at rest
+    target = env.tool_pose()
+    target[2] -= 0.145           # 27 mm past first touch
+    for _ in range(90):
+        _, _, term, trunc, info = env.step(target)
+        assert not (term or trunc), info["failure_reason"]
+    force = float(np.mean(info["contact_force_n"]))
+    assert force > 5.0
+    assert -env.mount_deflection_m() == pytest.approx(force / 500.0, rel=0.05)
+    gap, _ = env.contact_gap()
+    assert abs(gap) < 2e-3      # the gap is measured from the board where the mount has moved it
+
+
+def test_the_cucumber_radius_varies_on_v1_and_the_blade_meets_its_new_top_line():
+    env = make_env("peel_cucumber", render=False)
+    env.reset(seed=0, options=hidden(cucumber_radius_m=0.025))
+    geo = env.geometry()
+    assert geo["radius_m"] == 0.025 and geo["top_center"][2] == pytest.approx(env.table_height + 0.05)
+    target = env.tool_pose()
+    target[:2] = 0.0
+    for _ in range(120):
+        target[2] = max(target[2] - 0.002, 0.0)
+        _, _, term, trunc, info = env.step(target)
+        if max(info["contact_force_n"]) > 0.5:
+            break
+    assert max(info["contact_force_n"]) > 0.5 and abs(env.contact_gap()[0]) < 2e-3
+    v0 = make_env("peel_cucumber", render=False, suite_version="v0")
+    assert v0.reset(seed=0)[1]["hidden"] == {} and v0.geometry()["radius_m"] == 0.02
 
 
 def test_hidden_variation_is_checked():
@@ -78,7 +118,7 @@ def test_the_compensation_knows_only_the_configured_payload():
     heavier = arm.torques()
     jac = np.zeros((3, m.nv))
     mujoco.mj_jac(m, d, jac, None, d.subtree_com[arm.tool_body], arm.tool_body)
-    np.testing.assert_allclose(nominal - heavier, jac[2, :7] * 0.1 * 9.81, atol=1e-9)
+    np.testing.assert_allclose(nominal - heavier, jac[2, arm._dof] * 0.1 * 9.81, atol=1e-9)
 
 
 def test_the_tool_seated_further_out_reaches_further_below_the_sensor():
@@ -103,7 +143,7 @@ def test_ik_reaches_a_pose_and_refuses_one_out_of_reach():
     pose = np.array([0.1, -0.1, 0.2, 0.1, -0.2, 0.3])
     q = solve_ik(env.model, pose)
     d = mujoco.MjData(env.model)
-    d.qpos[:7] = q
+    d.qpos[env.robot.controller.qadr] = q
     mujoco.mj_kinematics(env.model, d)
     site = env.model.site("ft_site").id
     np.testing.assert_allclose(d.site_xpos[site], pose[:3], atol=1e-4)
@@ -131,6 +171,8 @@ def sliding_force(version: str, options: dict | None = None) -> tuple[float, flo
     from fawam.sim.tasks.erase_whiteboard import BOARD_CENTER, TOOL_LEN_M
 
     env = make_env("erase_whiteboard", render=False, suite_version=version)
+    if version == "v1":     # the board on its stiffest mount: the robot's effects, not the mount's
+        options = {"hidden": {**(options or hidden())["hidden"], "mount_stiffness_n_per_m": 3000.0}}
     env.reset(seed=3, options={"variation": {"inclination_rad": 0.0, "height_m": 0.0}, **(options or {})})
     start = env.tool_pose()
     target = np.array([-0.08, 0.0, BOARD_CENTER[2] + TOOL_LEN_M - 10.0 / env.press_stiffness_n_per_m, 0, 0, 0])
@@ -154,6 +196,7 @@ def test_on_the_arm_a_commanded_depth_no_longer_fixes_the_force():
     assert abs(true_v0 - 10.0) < 0.3 and abs(read_v0 - true_v0) < 0.3
     light, read = sliding_force("v1", hidden(payload_error_kg=-0.15))
     heavy, _ = sliding_force("v1", hidden(payload_error_kg=0.15))
-    assert heavy - light == pytest.approx(0.3 * 9.81, abs=0.6) and abs(read - light) < 0.5
+    contact = 1.0 / (1.0 / 1e4 + 1.0 / 3000.0)      # the pad in series with the board's mount
+    assert heavy - light == pytest.approx(0.3 * 9.81 * contact / (600.0 + contact), abs=0.3) and abs(read - light) < 0.5
     deep, _ = sliding_force("v1", hidden(grip_offset_m=0.012))
     assert deep - sliding_force("v1", hidden())[0] > 5.0

@@ -5,9 +5,11 @@ import numpy as np
 from fawam.sim.tasks.wipe_vase import WipeVaseEnv, WipeVaseExpert
 from fawam.sim.experts import ExpertConfig
 
-K = WipeVaseEnv(render=False).press_stiffness_n_per_m   # force per metre of pressing depth
+MOUNT = 3000.0    # the vase on its stiffest mount (v1's hidden variation): the rule, not the mount
+# Force per metre of pressing depth: the press stiffness in series with the mount.
+K = 1.0 / (1.0 / WipeVaseEnv(render=False).press_stiffness_n_per_m + 1.0 / MOUNT)
 
-LEVEL = {"variation": {"inclination_rad": 0.0}}
+LEVEL = {"variation": {"inclination_rad": 0.0}, "hidden": {"mount_stiffness_n_per_m": MOUNT}}
 
 
 def wipe(env, depth_m, speed_m_s, seconds):

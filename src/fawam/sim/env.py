@@ -13,7 +13,8 @@ FR3 arm holding the tool behind the wrist F/T sensor, its Cartesian impedance re
 torques with joint friction and a payload the controller only knows as configured
 (fawam.sim.fr3.FR3Arm); v0 the floating tool under an ideal impedance (fawam.sim.robot.FloatingTool),
 kept to reproduce earlier results. Each episode also draws what a real cell varies and no camera
-sees (the robot's `hidden_ranges`, none in v0), recorded as `info["hidden"]`;
+sees (the robot's and the task's `hidden_ranges`, none in v0: joint friction, payload, grip,
+a board's or vase's spring mount, the cucumber's radius), recorded as `info["hidden"]`;
 `options={"hidden": {...}}` sets fields inside those ranges.
 
 Failure rules common to all tasks (a task adds its own, e.g. jammed or toppled):
@@ -45,6 +46,11 @@ from fawam.suite import (CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_
                          WRENCH_PER_CONTROL, rotation_matrix)
 
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
+# Suite v1's spring mounts (pre-registered with their reasons in docs/suite_v1.md): the stiffness
+# range of a board on a light easel or a vase in a foam cradle, from softer than the wrist
+# impedance (600 N/m) to five times stiffer, and a rubber mount's damping ratio.
+MOUNT_STIFFNESS_N_PER_M = (300.0, 3000.0)
+MOUNT_DAMPING_RATIO = 0.1
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
 ROBOTS = {"v1": FR3Arm, "v0": FloatingTool}    # suite version -> the robot holding the tool
 
@@ -71,6 +77,13 @@ class ContactTaskEnv(gym.Env):
     jam_time_s: float = 0.25         # this for this long (the task reports it via track_jam)
     # The contact's own stiffness, in series with the impedance (measured per task; inf: rigid).
     contact_stiffness_n_per_m: float = np.inf
+    # What the task's cell varies and no camera sees, drawn per episode on suite v1 after the
+    # robot's (docs/suite_v1.md); v0 varies none. A task naming `mounted_body` (one of its mocap
+    # bodies) stands that body's geoms on a spring mount along the body's z on v1, its stiffness
+    # the hidden `mount_stiffness_n_per_m` (MOUNT_STIFFNESS_N_PER_M), mass `mount_mass_kg`.
+    hidden_task_ranges: dict[str, tuple[float, float]] = {}
+    mounted_body: str | None = None
+    mount_mass_kg: float = 1.0
     run_on_s: float = 0.0            # how long a demonstration goes on after success (SimConfig.run_on)
     action_noise_scale: float = 1.0  # of the DART drift injected into demonstrations (fawam.sim.rollout)
     workspace_lo = np.array([-0.3, -0.3, 0.0, -0.6, -0.6, -0.6])
@@ -143,7 +156,11 @@ class ContactTaskEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.suite_version = config.suite_version
         self.robot = ROBOTS[self.suite_version](self.model, self.data, config.gains, self.home_pose)
-        self.hidden_ranges = self.robot.hidden_ranges
+        self.hidden_ranges = dict(self.robot.hidden_ranges)
+        if self._cell_varies:
+            self.hidden_ranges.update(self.hidden_task_ranges)
+        self._mount_joint = (mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{self.mounted_body}_mount")
+                             if self._cell_varies and self.mounted_body else -1)
         self._tool_geoms = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, g)
                                      for g in self.tool.contact_geoms])
         if np.any(self._tool_geoms < 0):
@@ -168,6 +185,38 @@ class ContactTaskEnv(gym.Env):
         self.perturbation: dict[str, float] = {}
         self.t_s = 0.0
         self._needs_reset = True
+
+    @property
+    def _cell_varies(self) -> bool:
+        """Whether this suite varies the task's cell (v1) or only its visible variation (v0)."""
+        return self.config.suite_version != "v0"
+
+    def mount_xml(self, closing: bool = False) -> str:
+        """Inside the mocap body `mounted_body`, the opening (or, `closing`, the end) of the spring
+        mount its geoms stand on: on v0 nothing (the geoms are the mocap body's, rigid, and the
+        model is v0's), on v1 a gravity-compensated body of `mount_mass_kg` on a slide joint along
+        the mocap body's z, the stiffness and damping set per episode (`reset`)."""
+        if not (self._cell_varies and self.mounted_body):
+            return ""
+        if closing:
+            return "      </body>"
+        m = self.mount_mass_kg
+        return (f'      <body name="{self.mounted_body}_on_mount" gravcomp="1">\n'
+                f'        <joint name="{self.mounted_body}_mount" type="slide" axis="0 0 1"/>\n'
+                f'        <inertial pos="0 0 0" mass="{m}" diaginertia="{m * 0.01} {m * 0.01} {m * 0.01}"/>')
+
+    def mount_deflection_m(self) -> float:
+        """How far the spring mount has moved the mounted body along its z now (0 on v0)."""
+        if self._mount_joint < 0:
+            return 0.0
+        return float(self.data.qpos[self.model.jnt_qposadr[self._mount_joint]])
+
+    def _set_mount(self, hidden: dict[str, float]) -> None:
+        if self._mount_joint < 0:
+            return
+        k = hidden["mount_stiffness_n_per_m"]
+        self.model.jnt_stiffness[self._mount_joint] = k
+        self.model.dof_damping[self.model.jnt_dofadr[self._mount_joint]] = 2.0 * MOUNT_DAMPING_RATIO * np.sqrt(k * self.mount_mass_kg)
 
     def _build_xml(self) -> str:
         body, actuators, sensors = ROBOTS[self.config.suite_version].xml(self.tool, self.config.gains, self.workspace_lo,
@@ -291,6 +340,7 @@ class ContactTaskEnv(gym.Env):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.robot.reset(self.home_pose, hidden)
+        self._set_mount(hidden)
         self.hidden = hidden
         self.reset_task(variation)
         mujoco.mj_forward(m, d)
@@ -320,8 +370,9 @@ class ContactTaskEnv(gym.Env):
         return self.observation(), self._info(action_clipped=False)
 
     def _draw_hidden(self, rng: np.random.Generator, given: dict | None) -> dict[str, float]:
-        """The robot's hidden cell variation, from its own stream after every other draw (so a
-        v0 episode, with none, is bit for bit what it was), then the fields `options["hidden"]` sets."""
+        """The hidden cell variation, the robot's then the task's, from its own stream after every
+        other draw (so a v0 episode, with none, is bit for bit what it was), then the fields
+        `options["hidden"]` sets."""
         if not self.hidden_ranges:
             if given:
                 raise ValueError(f"{self.task_name}: options['hidden'] needs suite v1 (this env is {self.suite_version})")

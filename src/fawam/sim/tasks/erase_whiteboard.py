@@ -13,7 +13,7 @@ import functools
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fawam.sim.env import ContactTaskEnv
+from fawam.sim.env import MOUNT_STIFFNESS_N_PER_M, ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import WRENCH_HZ
@@ -48,6 +48,10 @@ class EraseWhiteboardEnv(ContactTaskEnv):
     # Past 0.35 rad (and the 8 degree tilt) the eraser cannot lie flat within the wrist's 0.5 rad;
     # past 4 cm the raised board nears the eraser's start, the lowered ink leaves the reach.
     variation_limits = {"inclination_rad": (-0.35, 0.35), "height_m": (-0.04, 0.04)}
+    # v1: the board stands on a spring mount along its normal (a whiteboard of this size, 1.5 kg).
+    hidden_task_ranges = {"mount_stiffness_n_per_m": MOUNT_STIFFNESS_N_PER_M}
+    mounted_body = "board"
+    mount_mass_kg = 1.5
     perturbation_time_range_s = (3.0, 8.0)
     force_band_n = (5.0, 16.0)
     nominal_force_n = 10.0     # what the expert presses with; the simulated operator's target
@@ -89,9 +93,11 @@ class EraseWhiteboardEnv(ContactTaskEnv):
         return f"""
     <geom name="stand" type="box" size="0.12 0.1 {(c[2] - 0.02) / 2 + 0.15:.4f}" pos="{c[0]} {c[1]} {(c[2] - 0.02) / 2 - 0.15:.4f}" rgba="0.35 0.3 0.25 1" contype="0" conaffinity="0"/>
     <body name="board" mocap="true" pos="{c[0]} {c[1]} {c[2]}">
+{self.mount_xml()}
       <geom name="board" type="box" size="{bx} {by} {bz}" pos="0 0 -{bz}" rgba="0.96 0.96 0.96 1" contype="0" conaffinity="0"/>
       <geom name="frame" type="box" size="{bx + 0.01} {by + 0.01} {bz * 0.9}" pos="0 0 -{bz * 1.2}" rgba="0.5 0.5 0.55 1" contype="0" conaffinity="0"/>
 {ink}
+{self.mount_xml(closing=True)}
     </body>"""
 
     def contact_xml(self) -> str:
@@ -119,7 +125,10 @@ class EraseWhiteboardEnv(ContactTaskEnv):
 
     # ---- task physics ----------------------------------------------------------------------
     def board_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        return BOARD_CENTER + np.array([0.0, 0.0, self.board_height]), board_rotation(self.board_theta)
+        """(origin, rotation) of the board's surface now: where its mount holds it, moved along
+        its normal by the spring mount (v1)."""
+        R = board_rotation(self.board_theta)
+        return BOARD_CENTER + np.array([0.0, 0.0, self.board_height]) + R[:, 2] * self.mount_deflection_m(), R
 
     def task_tick(self, contact_n):
         dt = 1.0 / WRENCH_HZ

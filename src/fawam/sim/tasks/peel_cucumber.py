@@ -47,6 +47,9 @@ class PeelCucumberEnv(ContactTaskEnv):
     task_name = "peel_cucumber"
     instruction = "peel the skin strip off the top of the cucumber"
     variation_ranges = {"height_m": (-0.025, 0.025)}
+    # v1: the cucumber's radius, unseen at the cameras' 128 x 96 (a few pixels either way): a
+    # U.S. No. 1 Small cucumber is 1-1/2 to 2 inches (38-51 mm) across (USDA, 7 CFR 51.2227).
+    hidden_task_ranges = {"cucumber_radius_m": (0.019, 0.0255)}
     # Past 5 cm (and the 15 mm shift) the raised cucumber nears the blade's start pose, or the
     # lowered one leaves the wrist's reach (workspace z >= 3 cm).
     variation_limits = {"height_m": (-0.05, 0.05)}
@@ -79,6 +82,7 @@ class PeelCucumberEnv(ContactTaskEnv):
         self._mocap = self.model.body_mocapid[self.body_id("table")]
         self._cuke_geom = np.array([self.geom_id("cucumber")])
         self._tiles_local = np.stack([TILES_X, np.zeros_like(TILES_X), np.full_like(TILES_X, 2 * CUKE_RADIUS_M)], 1)
+        self.cuke_radius_m = CUKE_RADIUS_M
 
     def scene_xml(self) -> str:
         r = CUKE_RADIUS_M
@@ -116,7 +120,20 @@ class PeelCucumberEnv(ContactTaskEnv):
         self.table_height = height
         self.data.mocap_pos[self._mocap] = TABLE_TOP + np.array([0.0, 0.0, height])
 
+    def _set_radius(self, r: float) -> None:
+        """Resize the compiled cucumber (radius r, same length) and lay its skin on its new top line."""
+        m, g = self.model, self._cuke_geom[0]
+        self.cuke_radius_m = r
+        m.geom_size[g, 0] = r
+        m.geom_pos[g, 2] = r
+        m.geom_rbound[g] = r + CUKE_HALF_LEN_M
+        m.geom_aabb[g, 3:] = (r, r, r + CUKE_HALF_LEN_M)
+        m.geom_pos[self._tile_geoms, 2] = 2 * r - 0.0003
+        self._tiles_local[:, 2] = 2 * r
+
     def reset_task(self, variation):
+        if "cucumber_radius_m" in self.hidden:      # v1; v0's compiled cucumber stays as it is
+            self._set_radius(self.hidden["cucumber_radius_m"])
         self._set_table(variation["height_m"])
         self.skin = np.ones(len(TILES_X))
         self.model.geom_rgba[self._tile_geoms] = SKIN_RGBA
@@ -153,13 +170,13 @@ class PeelCucumberEnv(ContactTaskEnv):
         return bool(np.all(self.skin <= 0.0)), None
 
     def geometry(self):
-        top = TABLE_TOP + np.array([0.0, 0.0, self.table_height + 2 * CUKE_RADIUS_M])
-        return {"top_center": top, "height_m": float(self.table_height), "radius_m": CUKE_RADIUS_M}
+        top = TABLE_TOP + np.array([0.0, 0.0, self.table_height + 2 * self.cuke_radius_m])
+        return {"top_center": top, "height_m": float(self.table_height), "radius_m": self.cuke_radius_m}
 
     def contact_gap(self) -> tuple[float, np.ndarray]:
         """Privileged, for the simulated operator: (height of the blade edge above the true top line
         of the cucumber, < 0 pressed in; the outward normal there, world +z)."""
-        top_z = TABLE_TOP[2] + self.table_height + 2 * CUKE_RADIUS_M
+        top_z = TABLE_TOP[2] + self.table_height + 2 * self.cuke_radius_m
         return float(self.tool_point_world([0.0, 0.0, -TOOL_LEN_M])[2] - top_z), np.array([0.0, 0.0, 1.0])
 
 

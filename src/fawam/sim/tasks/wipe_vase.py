@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fawam.sim.env import ContactTaskEnv
+from fawam.sim.env import MOUNT_STIFFNESS_N_PER_M, ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import WRENCH_HZ, rotation_angles
@@ -70,6 +70,10 @@ class WipeVaseEnv(ContactTaskEnv):
     # Below -15 degrees the tail sinks into the table; past 25 degrees (and the 5 degree raise)
     # the wrist's tilt along the axis nears its 0.7 rad limit.
     variation_limits = {"inclination_rad": (np.deg2rad(-15.0), np.deg2rad(25.0))}
+    # v1: the vase lies on a spring mount along its frame's z (a ceramic vase of this size, 1 kg).
+    hidden_task_ranges = {"mount_stiffness_n_per_m": MOUNT_STIFFNESS_N_PER_M}
+    mounted_body = "vase"
+    mount_mass_kg = 1.0
     perturbation_time_range_s = (4.0, 9.0)
     force_band_n = (4.0, 14.0)
     nominal_force_n = 9.0      # what the expert presses with; the simulated operator's target
@@ -118,11 +122,13 @@ class WipeVaseEnv(ContactTaskEnv):
       <geom name="tail_stand" type="box" size="0.03 0.045 0.08" pos="0 0 -0.08" rgba="0.3 0.28 0.26 1" contype="0" conaffinity="0"/>
     </body>
     <body name="vase" mocap="true" pos="{px} 0 {pz}">
+{self.mount_xml()}
       <geom name="vase" type="capsule" size="{r}" fromto="{d - h} 0 0 {d + h} 0 0" rgba="{" ".join(map(str, VASE_RGBA))}" contype="0" conaffinity="0"/>
       <geom name="neck" type="cylinder" size="0.026 0.04" pos="{d - h - r - 0.02:.4f} 0 0" euler="0 1.5708 0" rgba="{" ".join(map(str, VASE_RGBA))}" contype="0" conaffinity="0"/>
       <geom name="lip" type="cylinder" size="0.034 0.006" pos="{d - h - r - 0.06:.4f} 0 0" euler="0 1.5708 0" rgba="0.85 0.8 0.6 1" contype="0" conaffinity="0"/>
       <geom name="foot" type="cylinder" size="0.045 0.008" pos="{d + h + r - 0.012:.4f} 0 0" euler="0 1.5708 0" rgba="0.85 0.8 0.6 1" contype="0" conaffinity="0"/>
 {dirt}
+{self.mount_xml(closing=True)}
     </body>"""
 
     def contact_xml(self) -> str:
@@ -157,8 +163,9 @@ class WipeVaseEnv(ContactTaskEnv):
 
     # ---- task physics ----------------------------------------------------------------------
     def vase_frame(self) -> tuple[np.ndarray, np.ndarray]:
-        """(body centre, rotation) of the vase frame in the world."""
-        return self._vase_center.copy(), self._vase_R.copy()
+        """(body centre, rotation) of the vase frame in the world now: where its stands hold it,
+        moved along the frame's z by the spring mount (v1)."""
+        return self._vase_center + self._vase_R[:, 2] * self.mount_deflection_m(), self._vase_R.copy()
 
     def task_tick(self, contact_n):
         dt = 1.0 / WRENCH_HZ
@@ -167,7 +174,7 @@ class WipeVaseEnv(ContactTaskEnv):
         lo, hi = self.force_band_n
         if not lo <= contact_n <= hi:
             return
-        center, R = self._vase_center, self._vase_R
+        center, R = self.vase_frame()
         d = self.data
         face = d.geom_xpos[self._sponge_geom] - d.geom_xmat[self._sponge_geom, 2::3] * SPONGE_HALF[2]
         q = R.T @ (face - center)  # sponge face centre, vase frame
@@ -203,10 +210,11 @@ class WipeVaseEnv(ContactTaskEnv):
         vase surface, < 0 pressed in; the outward surface normal nearest it, world)."""
         d = self.data
         face = d.geom_xpos[self._sponge_geom] - d.geom_xmat[self._sponge_geom, 2::3] * SPONGE_HALF[2]
-        q = self._vase_R.T @ (face - self._vase_center)
+        center, R = self.vase_frame()
+        q = R.T @ (face - center)
         rho = float(np.hypot(q[1], q[2]))
         radial = np.array([0.0, q[1], q[2]]) / rho if rho > 1e-9 else np.array([0.0, 0.0, 1.0])
-        return rho - VASE_RADIUS_M, self._vase_R @ radial
+        return rho - VASE_RADIUS_M, R @ radial
 
 
 class WipeVaseExpert(Expert):
