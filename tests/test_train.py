@@ -156,6 +156,26 @@ def test_resuming_a_run_with_another_configuration_is_refused(tiny_run):
         Trainer(stage, opts(tmp, "video").run_dir, progress=False)
 
 
+def test_the_cosine_schedule_decays_to_zero_at_the_last_step_and_fixes_the_steps_of_a_resume(tiny_run, tmp_path):
+    from fawam.presets import StageConfig
+    from fawam.train.trainer import lr_factor
+
+    f = lr_factor(StageConfig(steps=110, warmup_steps=10, schedule="cosine"))
+    assert f(0) == pytest.approx(0.1) and f(9) == pytest.approx(1.0) and f(60) == pytest.approx(0.5)
+    assert f(110) == pytest.approx(0.0, abs=1e-12) and lr_factor(StageConfig(steps=110, warmup_steps=10))(110) == 1.0
+    with pytest.raises(ValueError, match="schedule"):
+        StageConfig(schedule="linear").validate()
+    tmp, _ = tiny_run
+    o = dataclasses.replace(opts(tmp, "video", overrides={"schedule": "cosine", "warmup_steps": 2, "steps": 12}), out=str(tmp_path),
+                            init=str(tmp / "run" / "ae" / "final"))
+    run_stage(build_stage(o), o.run_dir, progress=False)
+    lrs = [float(r["lr"]) for r in rows(o.run_dir / "metrics.csv")]
+    assert lrs[-1] < lrs[len(lrs) // 2] < max(lrs)
+    longer = dataclasses.replace(o, overrides={**o.overrides, "steps": 16})
+    with pytest.raises(CheckpointMismatchError, match="train.steps"):    # the decay is laid over the steps
+        Trainer(build_stage(longer), longer.run_dir, progress=False)
+
+
 def test_a_later_stage_refuses_an_earlier_checkpoint_of_another_model_config(tiny_run, tmp_path):
     tmp, _ = tiny_run
     foreign = tmp_path / "ae_other"

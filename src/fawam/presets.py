@@ -254,6 +254,7 @@ def vla_preset(name: str, force: str, windows: WindowConfig) -> VlaPreset:
 
 STAGES = ("ae", "video", "action", "vla")
 MIXED_PRECISION = ("no", "bf16", "fp16")
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -261,7 +262,8 @@ class StageConfig:
     steps: int = 1000
     batch_size: int = 16              # global batch (all processes together)
     lr: float = 3e-4
-    warmup_steps: int = 100           # linear warmup, then constant (paper)
+    warmup_steps: int = 100           # linear warmup, then the schedule
+    schedule: str = "constant"        # after warmup: constant (paper) or cosine (decays to 0 at `steps`)
     betas: tuple = (0.9, 0.95)
     eps: float = 1e-8
     weight_decay: float = 1e-5
@@ -286,6 +288,8 @@ class StageConfig:
         if self.eval_every and self.eval_every % self.log_every:
             raise ValueError(f"eval_every {self.eval_every} must be a multiple of log_every {self.log_every} "
                              "(the held-out loss is written on a metrics row)")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"StageConfig.schedule {self.schedule!r} not in {SCHEDULES}")
         if self.mixed_precision not in MIXED_PRECISION:
             raise ValueError(f"mixed_precision {self.mixed_precision!r} not in {MIXED_PRECISION}")
 
@@ -345,7 +349,8 @@ class ResidualTrainConfig:
         return cfg
 
 
-# Fields that may change when a run is resumed: they do not change what a step computes.
+# Fields that may change when a run is resumed: they do not change what a step computes (`steps`
+# only under the constant schedule: a cosine's decay is laid over them).
 RESUMABLE_CHANGES = ("steps", "log_every", "ckpt_every", "keep_checkpoints", "eval_every")
 
 

@@ -1,5 +1,6 @@
 """One trainer for every stage, on `accelerate` (SPEC 5; paper Appendix: AdamW, warmup-constant LR,
-grad clip 1.0, bf16 + DeepSpeed ZeRO-2 at the paper's scale).
+grad clip 1.0, bf16 + DeepSpeed ZeRO-2 at the paper's scale; `StageConfig.schedule="cosine"` decays
+the LR to zero at the last step instead).
 
     run_stage(stage, run_dir)   trains stage.train_module for stage.cfg.steps optimiser steps
 
@@ -43,6 +44,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import shutil
 import sys
 import time
@@ -82,6 +84,21 @@ def warmup_constant(warmup_steps: int):
     return f
 
 
+def lr_factor(cfg):
+    """The LR multiplier per optimiser step: the warmup, then constant or a half cosine from 1 at
+    the warmup's end to 0 at `cfg.steps`."""
+    warm = warmup_constant(cfg.warmup_steps)
+    if cfg.schedule == "constant":
+        return warm
+    decay_steps = max(1, cfg.steps - cfg.warmup_steps)
+
+    def f(step):
+        if step < cfg.warmup_steps:
+            return warm(step)
+        return 0.5 * (1.0 + math.cos(math.pi * min(1.0, (step - cfg.warmup_steps) / decay_steps)))
+    return f
+
+
 class Trainer:
     def __init__(self, stage: Stage, run_dir, resume: bool = True, progress: bool = True, accelerator=None,
                  wandb_project: str | None = None):
@@ -94,7 +111,8 @@ class Trainer:
         # table's, a function of the stage: a run begun before it was recorded resumes
         self.config = {**stage.config, "policy_type": STAGE_TABLE[stage.name].policy_type,
                        **{k: p[k] for k in GIT_KEYS}}
-        self.ignored_on_resume = tuple(f"train.{k}" for k in stage.resumable) + GIT_KEYS + ("policy_type",)
+        resumable = [k for k in stage.resumable if not (k == "steps" and stage.cfg.schedule != "constant")]
+        self.ignored_on_resume = tuple(f"train.{k}" for k in resumable) + GIT_KEYS + ("policy_type",)
         self.run_dir = Path(run_dir)
         self.progress = progress
         # step_scheduler_with_optimizer=False: one scheduler step per optimiser step, whatever the
@@ -118,7 +136,7 @@ class Trainer:
 
         model = stage.train_module
         opt = configure_optimizer(stage.trainable, cfg)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_constant(cfg.warmup_steps))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor(cfg))
         self._prepare_run_dir(resume)
         self.damaged_checkpoints: list[str] = []
         self._resume_path, resume_state = self._newest_intact_checkpoint() if resume else (None, None)
