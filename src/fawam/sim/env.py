@@ -40,17 +40,14 @@ from fawam.signal import Tare, WrenchFilter
 from fawam.sim.config import SimConfig
 from fawam.sim.fr3 import FR3Arm
 from fawam.sim.inputs import check_variation, real_array
-from fawam.sim.robot import FloatingTool, ToolSpec, lookat_xyaxes
+from fawam.sim.robot import FloatingTool, ToolSpec
+from fawam.sim.scene import SpringMount, model_xml, mount_xml
 from fawam.sim.sensors import WrenchSensor
 from fawam.suite import (CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_WRENCH, WRENCH_HZ,
                          WRENCH_PER_CONTROL, rotation_matrix)
 
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
-# Suite v1's spring mounts (pre-registered with their reasons in docs/suite_v1.md): the stiffness
-# range of a board on a light easel or a vase in a foam cradle, from softer than the wrist
-# impedance (600 N/m) to five times stiffer, and a rubber mount's damping ratio.
-MOUNT_STIFFNESS_N_PER_M = (300.0, 3000.0)
-MOUNT_DAMPING_RATIO = 0.1
+
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
 ROBOTS = {"v1": FR3Arm, "v0": FloatingTool}    # suite version -> the robot holding the tool
 
@@ -80,7 +77,7 @@ class ContactTaskEnv(gym.Env):
     # What the task's cell varies and no camera sees, drawn per episode on suite v1 after the
     # robot's (docs/suite_v1.md); v0 varies none. A task naming `mounted_body` (one of its mocap
     # bodies) stands that body's geoms on a spring mount along the body's z on v1, its stiffness
-    # the hidden `mount_stiffness_n_per_m` (MOUNT_STIFFNESS_N_PER_M), mass `mount_mass_kg`.
+    # the hidden `mount_stiffness_n_per_m` (fawam.sim.scene), mass `mount_mass_kg`.
     hidden_task_ranges: dict[str, tuple[float, float]] = {}
     mounted_body: str | None = None
     mount_mass_kg: float = 1.0
@@ -152,15 +149,16 @@ class ContactTaskEnv(gym.Env):
         config.validate()
         self.config = config
         self.render_mode = render_mode
-        self.model = mujoco.MjModel.from_xml_string(self._build_xml())
+        robot_xml = ROBOTS[config.suite_version].xml(self.tool, config.gains, self.workspace_lo, self.workspace_hi)
+        self.model = mujoco.MjModel.from_xml_string(model_xml(self, robot_xml))
         self.data = mujoco.MjData(self.model)
         self.suite_version = config.suite_version
         self.robot = ROBOTS[self.suite_version](self.model, self.data, config.gains, self.home_pose)
         self.hidden_ranges = dict(self.robot.hidden_ranges)
         if self._cell_varies:
             self.hidden_ranges.update(self.hidden_task_ranges)
-        self._mount_joint = (mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{self.mounted_body}_mount")
-                             if self._cell_varies and self.mounted_body else -1)
+        self._mount = (SpringMount(self.model, self.mounted_body, self.mount_mass_kg)
+                       if self._cell_varies and self.mounted_body else None)
         self._tool_geoms = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, g)
                                      for g in self.tool.contact_geoms])
         if np.any(self._tool_geoms < 0):
@@ -192,66 +190,13 @@ class ContactTaskEnv(gym.Env):
         return self.config.suite_version != "v0"
 
     def mount_xml(self, closing: bool = False) -> str:
-        """Inside the mocap body `mounted_body`, the opening (or, `closing`, the end) of the spring
-        mount its geoms stand on: on v0 nothing (the geoms are the mocap body's, rigid, and the
-        model is v0's), on v1 a gravity-compensated body of `mount_mass_kg` on a slide joint along
-        the mocap body's z, the stiffness and damping set per episode (`reset`)."""
-        if not (self._cell_varies and self.mounted_body):
-            return ""
-        if closing:
-            return "      </body>"
-        m = self.mount_mass_kg
-        return (f'      <body name="{self.mounted_body}_on_mount" gravcomp="1">\n'
-                f'        <joint name="{self.mounted_body}_mount" type="slide" axis="0 0 1"/>\n'
-                f'        <inertial pos="0 0 0" mass="{m}" diaginertia="{m * 0.01} {m * 0.01} {m * 0.01}"/>')
+        """Inside the mocap body `mounted_body`, the opening (or the end) of its spring mount on v1;
+        nothing on v0 (fawam.sim.scene)."""
+        return mount_xml(self.mounted_body if self._cell_varies else None, self.mount_mass_kg, closing)
 
     def mount_deflection_m(self) -> float:
         """How far the spring mount has moved the mounted body along its z now (0 on v0)."""
-        if self._mount_joint < 0:
-            return 0.0
-        return float(self.data.qpos[self.model.jnt_qposadr[self._mount_joint]])
-
-    def _set_mount(self, hidden: dict[str, float]) -> None:
-        if self._mount_joint < 0:
-            return
-        k = hidden["mount_stiffness_n_per_m"]
-        self.model.jnt_stiffness[self._mount_joint] = k
-        self.model.dof_damping[self.model.jnt_dofadr[self._mount_joint]] = 2.0 * MOUNT_DAMPING_RATIO * np.sqrt(k * self.mount_mass_kg)
-
-    def _build_xml(self) -> str:
-        body, actuators, sensors = ROBOTS[self.config.suite_version].xml(self.tool, self.config.gains, self.workspace_lo,
-                                                                          self.workspace_hi)
-        c = self.scene_center
-        front_pos = c + np.array([0.0, -0.75, 0.45])
-        top_pos = c + np.array([0.0, -0.05, 0.85])
-        H, W = self.config.image_height, self.config.image_width
-        return f"""
-<mujoco model="fawam_{self.task_name}">
-  <compiler angle="radian" autolimits="true"/>
-  <option timestep="{1.0 / PHYSICS_HZ:.10f}" integrator="implicitfast" cone="elliptic" impratio="10"/>
-  <visual>
-    <quality offsamples="0" numslices="12" numstacks="8" shadowsize="0"/>
-    <global offwidth="{max(W, 256)}" offheight="{max(H, 192)}"/>
-    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5"/>
-  </visual>
-  <worldbody>
-    <light pos="{c[0]} {c[1] - 0.3} 1.5" dir="0 0.2 -1" castshadow="false" diffuse="0.5 0.5 0.5"/>
-    <geom name="floor" type="plane" size="1 1 0.5" pos="0 0 -0.3" rgba="0.3 0.3 0.32 1" contype="0" conaffinity="0"/>
-    <camera name="front" pos="{front_pos[0]:.4f} {front_pos[1]:.4f} {front_pos[2]:.4f}" xyaxes="{lookat_xyaxes(front_pos, c)}" fovy="50"/>
-    <camera name="top" pos="{top_pos[0]:.4f} {top_pos[1]:.4f} {top_pos[2]:.4f}" xyaxes="{lookat_xyaxes(top_pos, c, up=(0, 1, 0))}" fovy="45"/>
-{self.scene_xml()}
-{body}
-  </worldbody>
-  <contact>
-{self.contact_xml()}
-  </contact>
-  <actuator>
-{actuators}
-  </actuator>
-  <sensor>
-{sensors}
-  </sensor>
-</mujoco>"""
+        return 0.0 if self._mount is None else self._mount.deflection_m(self.data)
 
     # ---- helpers for tasks and experts -----------------------------------------------------
     @property
@@ -340,7 +285,8 @@ class ContactTaskEnv(gym.Env):
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.robot.reset(self.home_pose, hidden)
-        self._set_mount(hidden)
+        if self._mount is not None:
+            self._mount.set_stiffness(hidden["mount_stiffness_n_per_m"])
         self.hidden = hidden
         self.reset_task(variation)
         mujoco.mj_forward(m, d)

@@ -13,9 +13,10 @@ import functools
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fawam.sim.env import MOUNT_STIFFNESS_N_PER_M, ContactTaskEnv
+from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
 from fawam.sim.robot import ToolSpec
+from fawam.sim.scene import MOUNT_STIFFNESS_N_PER_M
 from fawam.suite import WRENCH_HZ
 
 BOARD_CENTER = np.array([0.0, 0.0, 0.08])
