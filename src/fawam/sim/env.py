@@ -47,7 +47,6 @@ from fawam.suite import (CONTACT_THRESHOLD_N, CONTROL_HZ, PHYSICS_HZ, STEPS_PER_
                          WRENCH_PER_CONTROL, rotation_matrix)
 
 FAILURE_REASONS = ("jammed", "lost_contact", "over_force", "toppled", "timeout")
-
 INSTRUCTION_CHARSET = string.ascii_letters + string.digits + " ,.;:'-()"
 ROBOTS = {"v1": FR3Arm, "v0": FloatingTool}    # suite version -> the robot holding the tool
 
