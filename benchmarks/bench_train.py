@@ -4,6 +4,11 @@ clip, AdamW step), chained ae -> video -> action on a few episodes of the store.
     python benchmarks/bench_train.py --preset small --data data/demos --threads 2
     python benchmarks/bench_train.py --profile --preset small --data data/demos --out /tmp/prof
 
+--together: the three action-stage variants the reproduction trains (FAWAM, obs_only, ge_act), each
+alone and then the three in lockstep (fawam.train.trainer.fit_together, one memo of the frozen
+video model's hidden states), in one run: seconds per step of each alone, of the three together,
+and whether the lockstep runs' weights equal the lone ones' bit for bit.
+
 --profile: where each step's time goes (benchmarks/train_profile.py: data assembly, the frozen
 video model, the trained network's forward and backward, the optimiser, the all-reduce) for the
 stages ae, video, action and the three VLA variants, in one process of `--threads` threads and in
@@ -44,10 +49,14 @@ def main():
     ap.add_argument("--profile", action="store_true", help="the per-part profile of every stage and VLA variant")
     ap.add_argument("--compile", action="store_true",
                     help="with --profile: also one process with the trained module under torch.compile")
+    ap.add_argument("--together", action="store_true",
+                    help="the action variants alone against in lockstep (one memo of the video features)")
     ap.add_argument("--layout", default=None, help=argparse.SUPPRESS)   # set for the launched processes
     args = ap.parse_args()
     if args.profile:
         return profile(args)
+    if args.together:
+        return together(args)
     torch.set_num_threads(args.threads)
     out = args.out or tempfile.mkdtemp(prefix="bench_train_")
     report = {"preset": args.preset, "threads": args.threads, "load_avg_1min_start": os.getloadavg()[0],
@@ -71,6 +80,76 @@ def main():
               f"({median / built.cfg.batch_size:.3f} steps/s; build {t_build:.1f} s)", flush=True)
     report["load_avg_1min_end"] = os.getloadavg()[0]
     print(json.dumps(report, indent=1))
+
+
+# ---- --together ----------------------------------------------------------------------------------
+
+VARIANTS = {"action": {}, "obs_only": {"predict_wrench": False},
+            "ge_act": {"use_force_obs": False, "predict_wrench": False}}   # fawam.reproduce.plan's three
+
+
+def _step_gaps(run_dir: Path, warmup: int) -> list[float]:
+    """Seconds per step after `warmup` from metrics.csv (log_every 1: batch / samples_per_s, the
+    time between the run's consecutive rows; in lockstep that is a whole round, every variant's
+    step of it, since each run logs once per round)."""
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))[warmup:]
+    batch = json.loads((run_dir / "run.json").read_text())["train"]["batch_size"]
+    return [batch / float(r["samples_per_s"]) for r in rows]
+
+
+def _median(xs: list[float]) -> float:
+    return sorted(xs)[len(xs) // 2]
+
+
+def together(args) -> int:
+    from safetensors.torch import load_file
+
+    from fawam.train.trainer import run_stages_together
+
+    torch.set_num_threads(args.threads)
+    out = Path(args.out or tempfile.mkdtemp(prefix="bench_train_together_"))
+    args.out = str(out)
+    for stage in ("ae", "video"):
+        if not (out / stage / "final").is_dir():
+            opts = _opts(args, stage, steps=4)
+            run_stage(build_stage(opts), opts.run_dir, progress=False)
+    load0 = os.getloadavg()[0]
+
+    def opts_of(name, prefix):
+        import dataclasses
+
+        return dataclasses.replace(_opts(args, "action", run_name=f"{prefix}_{name}", steps=args.steps),
+                                   **VARIANTS[name])
+
+    alone = {}
+    for name in VARIANTS:
+        o = opts_of(name, "alone")
+        run_stage(build_stage(o), o.run_dir, progress=False)
+        alone[name] = _median(_step_gaps(o.run_dir, args.warmup))
+    group = [opts_of(name, "together") for name in VARIANTS]
+    t0 = time.perf_counter()
+    results = run_stages_together([build_stage(o) for o in group], [o.run_dir for o in group], progress=False)
+    wall = time.perf_counter() - t0
+    round_s = _median(_step_gaps(group[0].run_dir, args.warmup))
+    same = {}
+    for name, o in zip(VARIANTS, group):
+        a = load_file(out / f"alone_{name}" / "final" / "model.safetensors")
+        b = load_file(o.run_dir / "final" / "model.safetensors")
+        same[name] = a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    report = {"preset": args.preset, "threads": args.threads, "steps": args.steps, "warmup": args.warmup,
+              "alone_s_per_step": alone, "alone_sum_s": sum(alone.values()),
+              "together_s_per_round": round_s, "together_wall_s": round(wall, 1),
+              "speedup": sum(alone.values()) / round_s, "identical_weights": same,
+              "feature_memo": results[0]["feature_memo"], "load_avg_1min_start": load0,
+              "load_avg_1min_end": os.getloadavg()[0]}
+    for name, sec in alone.items():
+        print(f"alone    {name:9s} {sec:.3f} s/step")
+    print(f"alone    sum       {report['alone_sum_s']:.3f} s per step of all three")
+    print(f"together           {report['together_s_per_round']:.3f} s per step of all three "
+          f"({report['speedup']:.2f}x); weights identical: {same}")
+    (out / "together.json").write_text(json.dumps(report, indent=1))
+    return 0
 
 
 # ---- --profile ---------------------------------------------------------------------------------

@@ -185,14 +185,19 @@ def test_a_failed_step_blocks_its_dependants_and_not_the_others(tmp_path, monkey
 
     monkeypatch.setattr(steps, "done", lambda step, ctx: state.get(step.name, False))
     monkeypatch.setattr(steps, "execute", execute)
+    groups = []
+    monkeypatch.setattr(steps, "train_together", lambda group, ctx: groups.append([s.name for s in group]) or
+                        [execute(s, ctx) for s in group])
     ledger = Ledger(tmp_path / "stages.json")
     out = run_steps(list(plan.values()), list(plan.values()), Context(cmd, (TASK,)), ledger)
+    assert groups == [["action", "obs_only", "ge_act"]]     # stage 2's variants, in lockstep
     assert out["interventions"] == "failed" and out["residual"] == "blocked" and out["eval_fawam"] == "blocked"
     assert out["interventions_ge_act"] == out["residual_res_only"] == out["eval_res_only"] == "done"
     assert out["eval_fawam_base"] == "done"
     saved = json.loads((tmp_path / "stages.json").read_text())["stages"]
     assert saved["interventions"]["error"] == "RuntimeError: the operator could not run"
     assert saved["residual"]["needs"] == ["interventions"] and saved["action"]["wall_s"] >= 0
+    assert saved["ge_act"]["wall_s"] == saved["action"]["wall_s"] and "group_wall_s" in saved["ge_act"]["detail"]
 
 
 # ---- end to end on the tiny preset -------------------------------------------------------------

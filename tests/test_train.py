@@ -275,6 +275,48 @@ def test_two_gloo_processes_give_the_one_process_loss_curve_on_the_same_global_b
         np.testing.assert_allclose([float(r[key]) for r in a], [float(r[key]) for r in b], rtol=1e-4, err_msg=key)
 
 
+def _weights(run_dir):
+    from safetensors.torch import load_file
+
+    return load_file(run_dir / "final" / "model.safetensors")
+
+
+def test_variants_trained_in_lockstep_are_bit_for_bit_the_runs_trained_alone(tiny_run, tmp_path):
+    from fawam.train.trainer import run_stages_together
+
+    tmp, _ = tiny_run
+    video = str(tmp / "run" / "video" / "final")
+    ge_act = {"use_force_obs": False, "predict_wrench": False}
+    alone = dataclasses.replace(opts(tmp, "action", run_name="ge_act", **ge_act), out=str(tmp_path / "alone"),
+                                init=video)
+    run_stage(build_stage(alone), alone.run_dir, progress=False)
+    pair = [dataclasses.replace(opts(tmp, "action"), out=str(tmp_path / "together"), init=video),
+            dataclasses.replace(alone, out=str(tmp_path / "together"))]
+    res = run_stages_together([build_stage(o) for o in pair], [o.run_dir for o in pair], progress=False)
+    for o, ref in zip(pair, (tmp / "run" / "action", alone.run_dir)):
+        a, b = _weights(o.run_dir), _weights(ref)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), o.run_name
+        assert [r["loss"] for r in rows(o.run_dir / "metrics.csv")] == [r["loss"] for r in rows(ref / "metrics.csv")]
+    memo = res[0]["feature_memo"]
+    # one video forward per step for both; the last step's is evicted by the first run's held-out
+    # pass at the end (more batches than the memo holds at this batch size)
+    assert memo["hits"] >= FAST["steps"] - 1 and memo["misses"] >= FAST["steps"], memo
+
+
+def test_a_feature_memo_serves_only_the_same_inputs_under_the_same_weights():
+    from fawam.train.stages import FeatureMemo
+
+    memo, x = FeatureMemo(size=2), torch.arange(6.0)
+    calls = []
+    get = lambda key: memo.get(key, lambda: calls.append(key) or len(calls))  # noqa: E731
+    assert get(FeatureMemo.key("w1", x)) == get(FeatureMemo.key("w1", x.clone())) == 1
+    assert get(FeatureMemo.key("w2", x)) == 2                     # other weights
+    assert get(FeatureMemo.key("w1", x + 1e-6)) == 3              # other bytes
+    assert get(FeatureMemo.key("w1", x.reshape(2, 3))) == 4       # other shape, same bytes
+    assert get(FeatureMemo.key("w1", x)) == 5                     # evicted (size 2): computed again
+    assert memo.counts() == {"hits": 1, "misses": 5}
+
+
 def test_held_out_evaluation_writes_metrics_baselines_pngs_and_provenance(tiny_run):
     from fawam.train.evaluate import evaluate_run
 

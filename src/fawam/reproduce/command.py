@@ -88,7 +88,7 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
     """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
     from fawam.reproduce.ledger import StageProgress, eta
     from fawam.reproduce.plan import dependants
-    from fawam.reproduce.steps import done, execute
+    from fawam.reproduce.steps import done, execute, lockstep_partners, train_together
 
     by_name = {s.name: s for s in plan}
     finished: dict[str, bool] = {}
@@ -118,10 +118,15 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "blocked", None, f"needs {', '.join(missing)} (not complete)")
                 continue
             t0 = time.perf_counter()
-            for name in dependants(plan, step.name):   # found complete on the old artifact: ask again
-                finished.pop(name, None)
+            partners = lockstep_partners(step, [s for s in selected[i + 1:] if not complete(s)], ctx)
+            for name in set().union(*(dependants(plan, s.name) for s in (step, *partners))):
+                finished.pop(name, None)               # found complete on the old artifact: ask again
             try:
-                detail = execute(step, ctx)
+                if partners:          # trained in lockstep; each is recorded with its share of the time
+                    details = train_together([step, *partners], ctx)
+                    detail = details[0]
+                else:
+                    detail = execute(step, ctx)
                 finished.pop(step.name, None)
                 if not complete(step):
                     raise RuntimeError("the step ran but its artifact is not complete")
@@ -138,9 +143,14 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "FAILED", wall, error)
                 continue
             wall = time.perf_counter() - t0
-            ledger.done(step.name, step, wall, detail)
+            share = wall / (len(partners) + 1)
+            for p, d in zip(partners, details[1:] if partners else ()):
+                finished.pop(p.name, None)
+                if complete(p):
+                    ledger.done(p.name, p, share, {**d, "group_wall_s": round(wall, 2)})
+            ledger.done(step.name, step, share, {**detail, "group_wall_s": round(wall, 2)} if partners else detail)
             outcomes[step.name] = "done"
-            progress.end(step, "done", wall)
+            progress.end(step, "done", wall, f"with {', '.join(p.name for p in partners)}" if partners else "")
     finally:
         progress.close()
     return outcomes

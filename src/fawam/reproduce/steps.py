@@ -10,6 +10,10 @@ epochs) on this run's data and tasks; an evaluation when its eval_info.json has 
 episode config id (policy and corrector module ids, conditions, runtime) and covers the
 requested tasks x trials. Stages 0-2 and the VLAs train in this process, or with
 `train_processes` > 1 under `accelerate launch` (gloo DDP on CPUs, as benchmarks/train_small.sh).
+In this process, stage 2's pending variants (FAWAM, obs_only, GE-Act) train together in lockstep
+(`lockstep_partners`, `train_together`): one forward of the frozen video model per step serves
+all three, and each run's weights are bit for bit the ones it gets alone (tests/test_train.py;
+`benchmarks/bench_train.py --together` measures the saving).
 """
 
 from __future__ import annotations
@@ -193,6 +197,26 @@ def _train(step: Step, ctx: Context) -> dict:
 
     result = run(cmd, {})
     return {k: result.get(k) for k in ("step", "train_seconds", "val_loss", "epochs") if k in result}
+
+
+def lockstep_partners(step: Step, pending: list[Step], ctx: Context) -> list[Step]:
+    """The pending steps `step` trains with in one process (fawam.train.command.run_together): the
+    other decoder variants of stage 2 on the same video model, which then compute its hidden
+    states once per step for all. Under `train_processes` > 1 each trains alone, as before."""
+    if step.kind != "train" or step.spec.stage != "action" or ctx.cmd.train_processes > 1:
+        return []
+    return [s for s in pending if s is not step and s.kind == "train" and s.spec.stage == "action"
+            and s.needs == step.needs]
+
+
+def train_together(steps: list[Step], ctx: Context) -> list[dict]:
+    """Run `steps` (a step and its lockstep partners) as one lockstep training; a detail per step."""
+    from fawam.train.command import run_together
+
+    results = run_together([train_command(s, ctx) for s in steps])
+    names = [s.name for s in steps]
+    return [{**{k: r.get(k) for k in ("step", "train_seconds", "val_loss") if k in r},
+             "trained_together": names, "feature_memo": r.get("feature_memo")} for r in results]
 
 
 # ---- evaluation ----------------------------------------------------------------------------------

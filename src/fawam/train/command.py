@@ -88,6 +88,41 @@ def _overrides(cls, given: dict) -> dict:
     return {k: v for k, v in given.items() if k in names and v is not None}
 
 
+def run_options(cmd: TrainCommand, overrides: dict):
+    """The stage builders' RunOptions for `cmd` (fawam.train.stages)."""
+    from fawam.train.stages import RunOptions
+
+    entry = stage_entry(cmd.stage or "action")
+    return RunOptions(stage=entry.name, preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
+                      tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
+                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr, vla_force=cmd.vla_force,
+                      max_episodes_per_task=cmd.max_episodes_per_task, overrides=_overrides(entry.hyper, overrides),
+                      intervention_data=tuple(cmd.intervention_data), variant=cmd.variant,
+                      force_encoder=cmd.force_encoder)
+
+
+def run_together(cmds: list[TrainCommand]) -> list[dict]:
+    """Train several runs in one process in lockstep (fawam.train.trainer.run_stages_together):
+    action-stage variants on one video checkpoint compute its hidden states once per step for all
+    of them; each run's weights, curve and checkpoints are the ones `run` gives it alone."""
+    import time
+
+    import torch
+
+    from fawam.train.trainer import run_stages_together
+
+    if len({(c.stage, c.threads) for c in cmds}) != 1:
+        raise ValueError("runs trained together must be of one stage and thread count")
+    torch.set_num_threads(cmds[0].threads or stage_entry(cmds[0].stage).threads or max(1, os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    opts = [run_options(c, {}) for c in cmds]
+    stages = [stage_entry(c.stage).build(o, None) for c, o in zip(cmds, opts)]
+    results = run_stages_together(stages, [o.run_dir for o in opts], resume=all(c.resume == "auto" for c in cmds),
+                                  progress=cmds[0].progress)
+    wall = round(time.perf_counter() - t0, 2)
+    return [{**r, "run_dir": str(o.run_dir), "wall_s": wall} for r, o in zip(results, opts)]
+
+
 def run(cmd: TrainCommand, overrides: dict) -> dict:
     """Train (or evaluate) what `cmd` asks; `overrides` are hyper-parameters given on the command
     line (None = the preset's), the fields of the stage's config (the stage table's `hyper`:
@@ -99,14 +134,7 @@ def run(cmd: TrainCommand, overrides: dict) -> dict:
     entry = stage_entry(cmd.stage or "action")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     torch.set_num_threads(cmd.threads or entry.threads or max(1, (os.cpu_count() or 1) // world))
-    from fawam.train.stages import RunOptions
-
-    opts = RunOptions(stage=entry.name, preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
-                      tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
-                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr, vla_force=cmd.vla_force,
-                      max_episodes_per_task=cmd.max_episodes_per_task, overrides=_overrides(entry.hyper, overrides),
-                      intervention_data=tuple(cmd.intervention_data), variant=cmd.variant,
-                      force_encoder=cmd.force_encoder)
+    opts = run_options(cmd, overrides)
     if cmd.evaluate:
         from fawam.train.evaluate import evaluate_run
 

@@ -68,13 +68,53 @@ class VideoTrain(nn.Module):
                                alpha=alpha.to(future.device), noise=noise.to(future.device))}
 
 
-class ActionTrain(nn.Module):
-    """The decoder, with the frozen video model it reads (excluded from grads and the optimiser)."""
+class FeatureMemo:
+    """The frozen video model's hidden states of the last few input sets, keyed by the model's
+    weights id and the bytes of every input (memory latents, task, instruction, future noise).
+    Action-stage variants trained in lockstep (fawam.train.trainer.fit_together) draw the same
+    batch and noise at each step from the same seeds; the first computes the features, the others
+    are served the same tensors, so each variant's run is the one it gives alone."""
 
-    def __init__(self, action: ActionDiT, video: VideoDiT):
+    def __init__(self, size: int = 4):
+        self.size, self.entries, self.hits, self.misses = size, {}, 0, 0
+
+    @staticmethod
+    def key(video_id: str, *tensors: torch.Tensor) -> tuple:
+        import hashlib
+
+        h = hashlib.blake2b(digest_size=16)
+        for t in tensors:
+            t = t.detach().cpu().contiguous()
+            h.update(f"{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        return video_id, h.hexdigest()
+
+    def get(self, key: tuple, compute: Callable):
+        if key in self.entries:
+            self.hits += 1
+            return self.entries[key]
+        self.misses += 1
+        value = compute()
+        self.entries[key] = value
+        while len(self.entries) > self.size:
+            self.entries.pop(next(iter(self.entries)))
+        return value
+
+    def counts(self) -> dict:
+        return {"hits": self.hits, "misses": self.misses}
+
+
+class ActionTrain(nn.Module):
+    """The decoder, with the frozen video model it reads (excluded from grads and the optimiser).
+    With `features` (a FeatureMemo shared by variants trained together), the video model's hidden
+    states of inputs already seen under the same weights are read back instead of recomputed."""
+
+    def __init__(self, action: ActionDiT, video: VideoDiT, features: FeatureMemo | None = None):
         super().__init__()
         self.model = action
         self.video = video.requires_grad_(False).eval()
+        self.features = features
+        self._video_id = None              # the frozen weights' id, taken at the first memo lookup
 
     def train(self, mode: bool = True):
         super().train(mode)
@@ -88,9 +128,20 @@ class ActionTrain(nn.Module):
         zshape = (a.config.chunk_len, a.config.z_dim)
         v_noise, alpha, z_noise = per_sample_draws(batch["seeds"], [fshape, "alpha", zshape], a.config.alpha_dist)
         dev = memory.device
-        with torch.no_grad():
-            hidden = self.video.hidden_states(memory, batch["task_id"], batch["instr"],
-                                              future_noisy=v_noise.to(dev), alpha=memory.new_zeros(B))
+        v_noise = v_noise.to(dev)
+
+        def compute():
+            with torch.no_grad():
+                return self.video.hidden_states(memory, batch["task_id"], batch["instr"],
+                                                future_noisy=v_noise, alpha=memory.new_zeros(B))
+        if self.features is None:
+            hidden = compute()
+        else:
+            if self._video_id is None:
+                self._video_id = weights_id(self.video.state_dict())
+            inputs = [t for t in (memory, batch["task_id"], batch["instr"], v_noise) if t is not None]
+            key = FeatureMemo.key(self._video_id, *inputs)
+            hidden = self.features.get(key, compute)
         return a.loss(batch["actions"], hidden, batch["proprio"], batch["wrench_window"], batch["future_wrench"],
                       mask=batch["mask"], alpha=alpha.to(dev), noise=z_noise.to(dev))
 

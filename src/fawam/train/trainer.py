@@ -295,6 +295,17 @@ class Trainer:
     # ---- the loop ----------------------------------------------------------------------------------
 
     def fit(self) -> dict:
+        """Train to `cfg.steps`; the result dict (final checkpoint, times, held-out metrics)."""
+        loop = self.steps()
+        while True:
+            try:
+                next(loop)
+            except StopIteration as end:
+                return end.value
+
+    def steps(self):
+        """The training loop as a generator: one optimiser step (with its logging and checkpoint)
+        per `next()`, the result dict as its return value. `fit_together` interleaves several."""
         from tqdm.auto import tqdm
 
         acc, cfg, stage = self.acc, self.cfg, self.stage
@@ -352,6 +363,7 @@ class Trainer:
                 bar.update(1)
                 if self.step % cfg.ckpt_every == 0 or self.step == cfg.steps:
                     self.save_checkpoint()
+                yield self.step
         finally:
             bar.close()
             if f is not None:
@@ -375,3 +387,42 @@ class Trainer:
 def run_stage(stage: Stage, run_dir, resume: bool = True, progress: bool = True,
               wandb_project: str | None = None) -> dict:
     return Trainer(stage, run_dir, resume=resume, progress=progress, wandb_project=wandb_project).fit()
+
+
+def fit_together(trainers: list[Trainer]) -> list[dict]:
+    """Run several trainers in one process, step by step: each round advances the ones at the
+    lowest step, so runs resumed from different checkpoints fall into step and then move
+    together. Each run is the one its `fit()` would give (its own batches, noise, optimiser,
+    checkpoints): what they share is work one of them has already done this round (action-stage
+    variants reading one frozen video model share its hidden states, fawam.train.stages.FeatureMemo).
+    -> one result dict per trainer, in order."""
+    loops = [t.steps() for t in trainers]
+    results: list[dict | None] = [None] * len(trainers)
+    active = set(range(len(trainers)))
+    while active:
+        low = min(trainers[i].step for i in active)
+        for i in sorted(active):
+            if trainers[i].step != low:
+                continue
+            try:
+                next(loops[i])
+            except StopIteration as end:
+                results[i] = end.value
+                active.discard(i)
+    return results
+
+
+def run_stages_together(stages: list[Stage], run_dirs: list, resume: bool = True, progress: bool = True) -> list[dict]:
+    """`run_stage` for several stages at once, in lockstep (`fit_together`); the action-stage ones
+    share one memo of the frozen video model's hidden states, which serves a variant the features
+    another computed from the same inputs and weights."""
+    from fawam.train.stages import ActionTrain, FeatureMemo
+
+    memo = FeatureMemo()
+    for s in stages:
+        if isinstance(s.train_module, ActionTrain):
+            s.train_module.features = memo
+    t0 = time.perf_counter()
+    results = fit_together([Trainer(s, d, resume=resume, progress=progress) for s, d in zip(stages, run_dirs)])
+    wall = round(time.perf_counter() - t0, 1)
+    return [{**r, "together_s": wall, "feature_memo": memo.counts()} for r in results]
