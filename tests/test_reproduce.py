@@ -18,7 +18,8 @@ from fawam.reproduce.command import ReproduceCommand, run_steps
 from fawam.reproduce.ledger import Ledger
 from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, budget, build_plan, select, tau_row
 from fawam.reproduce.results import row_result
-from fawam.reproduce.steps import Context, done, eval_command, train_argv, train_command
+from fawam.reproduce.steps import (Context, done, eval_command, execute, lockstep_partners, train_argv,
+                                   train_command, train_overrides)
 from fawam.train.command import TrainCommand
 
 TASK = "wipe_vase"          # a tau-sweep task, so that one task exercises every table
@@ -76,6 +77,65 @@ def test_the_plan_maps_every_row_to_its_command():
     assert ev["eval_fawam_tau0"].task_list == ("peel_cucumber", "wipe_vase") and ev["eval_fawam"].trials == 3
     assert {s.policy for s in ev.values() if s.policy.startswith("scripted:")} == \
         {"scripted:privileged", "scripted:noisy", "scripted:noisy_force"}
+
+
+def test_train_seeds_repeat_every_learned_step_under_its_own_root_and_seed():
+    cmd, plan = _plan(train_seeds=3, out="/r")
+    ctx = Context(cmd, (TASK,))
+    learned = [n for n, s in plan.items() if s.seed == 0 and (s.kind in ("train", "interventions") or
+                                                               (s.kind == "eval" and s.needs))]
+    for k in (1, 2):
+        assert {n for n, s in plan.items() if s.seed == k} == {f"{n}_seed{k}" for n in learned}
+    assert "eval_scripted_privileged_seed1" not in plan and "collect_seed1" not in plan and "trace_seed1" not in plan
+    names = list(plan)
+    assert all(names.index(n) < names.index(f"{n}_seed1") < names.index(f"{n}_seed2") for n in learned)
+    res = plan["residual_seed2"]
+    assert res.needs == ("interventions_seed2", "action_seed2") and res.row == "residual"
+    tc = train_command(res, ctx)
+    assert tc.out == "/r/seed2/runs" and tc.force_encoder == "/r/seed2/runs/action/final"
+    assert tc.intervention_data == ("/r/seed2/data/interventions_action",) and tc.data == "/r/data/demos_noisy_force"
+    assert train_overrides(res, ctx) == {"seed": 2} and train_overrides(plan["residual"], ctx) == {}
+    assert train_overrides(plan["video_seed1"], ctx) == {"seed": budget("tiny", "video")["seed"] + 1}
+    ev = eval_command(plan["eval_fawam_seed1"], ctx)
+    assert ev.policy == "/r/seed1/runs/action/final" and ev.corrector == "/r/seed1/runs/residual/final"
+    assert ev.out == "/r/seed1/eval/fawam"
+    assert {s.name for s in select(list(plan.values()), ("seed2",))} == {f"{n}_seed2" for n in learned}
+    assert [s.name for s in lockstep_partners(plan["action_seed1"], list(plan.values()), ctx)] == \
+        ["obs_only_seed1", "ge_act_seed1"]
+
+
+def test_a_training_seed_reaches_the_trainer_and_a_run_of_another_seed_is_not_done(tmp_path):
+    from synthetic_store import write_synthetic_store
+
+    cmd, plan = _plan(train_seeds=2, out=str(tmp_path), tasks=(TASK,), threads=1, progress=False)
+    ctx = Context(cmd, (TASK,))
+    write_synthetic_store(ctx.paths["demos"], tasks=(TASK,), seeds=(0, 1, 9), frames=24)
+    step = plan["ae_seed1"]
+    assert not done(step, ctx)
+    execute(step, ctx)
+    cfg = json.loads((tmp_path / "seed1" / "runs" / "ae" / "final" / "config.json").read_text())
+    assert cfg["train"]["seed"] == budget("tiny", "ae")["seed"] + 1 and done(step, ctx)
+    (tmp_path / "runs").mkdir()            # the same run where seed 0's belongs: not seed 0's run
+    (tmp_path / "seed1" / "runs" / "ae").rename(tmp_path / "runs" / "ae")
+    assert not done(plan["ae"], ctx)
+
+
+def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree():
+    from fawam.reproduce.results import merge_seeds
+
+    a = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: _rows(a=_info(17, 20))["a"], 2: _rows(a=_info(19, 20))["a"]})
+    assert (a.overall["successes"], a.overall["episodes"]) == (54, 60) and a.complete and not a.note
+    assert [s["successes"] for s in a.by_seed.values()] == [18, 17, 19]
+    b = merge_seeds({0: _rows(b=_info(6, 20))["b"], 1: _rows(b=_info(5, 20))["b"], 2: _rows(b=_info(9, 20))["b"]})
+    rows = {"fawam": a, "res_only": b}
+    v = {x.key: x for x in claims.evaluate_claims(rows)}["res_lt_full"]
+    assert v.verdict == claims.HOLDS and "per training seed 90 vs 30, 85 vs 25, 95 vs 45" in v.ours
+    # the pooled intervals still separate, but one training seed reverses the order
+    b2 = merge_seeds({0: _rows(b=_info(6, 20))["b"], 1: _rows(b=_info(18, 20))["b"], 2: _rows(b=_info(2, 20))["b"]})
+    v = {x.key: x for x in claims.evaluate_claims({"fawam": a, "res_only": b2})}["res_lt_full"]
+    assert v.verdict == claims.NOISE and "not above in every seed" in v.ours
+    partial = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: row_result("a", "a", {"episodes": []}, (TASK,), 20)})
+    assert not partial.complete and "training seeds 1 not run" in partial.note
 
 
 def test_without_a_tau_task_the_sweep_is_not_planned_and_only_selects_by_group():

@@ -15,6 +15,12 @@ comparable next to success (paper App. "Task-wise ablation-time"), so they are a
 
 A claim is NOT RUN when a row it needs has no episodes; a claim over several comparisons does not
 hold if one does not, holds if all hold, and is within noise otherwise.
+
+Training seeds (`--train-seeds N`). A learned row's rate pools its N trainings' episodes, and that
+pooled interval counts episodes, not trainings: it does not see how much a retrain moves a row.
+So with two or more seeds on both sides, a success claim HOLDS (or DOES NOT HOLD) only if the
+interval rule says so on the pooled rates *and* A's rate is above (below) B's in every training
+seed, seed k against seed k; otherwise it is WITHIN NOISE. Each seed's rates are shown.
 """
 
 from __future__ import annotations
@@ -22,10 +28,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fawam.eval.stats import Z_95, wilson_interval
+from fawam.eval.stats import Z_95
 from fawam.reproduce.paper import CLAIMS
 from fawam.reproduce.plan import HEADLINE_TAU, TAU_SWEEP, tau_row
-from fawam.reproduce.results import Row, mean_sd, rate_ci
+from fawam.reproduce.results import Row, mean_sd, pooled, rate_ci
 
 HOLDS, FAILS, NOISE, NOT_RUN = "holds", "does not hold", "within noise", "not run"
 
@@ -39,11 +45,6 @@ class Verdict:
     paper: str
 
 
-def pooled(stats: list[dict]) -> dict:
-    k, n = sum(s["successes"] for s in stats), sum(s["episodes"] for s in stats)
-    return {"successes": k, "episodes": n, "success_rate": k / n, "wilson_95": list(wilson_interval(k, n))}
-
-
 def beats(a: dict, b: dict) -> str:
     """Does rate a beat rate b (success_stats dicts)? The module's interval rule."""
     if a["wilson_95"][0] > b["wilson_95"][1]:
@@ -51,6 +52,29 @@ def beats(a: dict, b: dict) -> str:
     if a["wilson_95"][1] < b["wilson_95"][0]:
         return FAILS
     return NOISE
+
+
+def _seed_rates(rows: dict[str, Row], names: list[str]) -> dict[int, float] | None:
+    """Training seed -> the rate of `names` pooled within that seed; None unless every row has the
+    same two or more seeds."""
+    seeds = [set(rows[r].by_seed) for r in names]
+    if len(seeds[0]) < 2 or any(s != seeds[0] for s in seeds):
+        return None
+    return {k: pooled([rows[r].by_seed[k] for r in names])["success_rate"] for k in sorted(seeds[0])}
+
+
+def across_seeds(verdict: str, rows: dict[str, Row], a: list[str], b: list[str]) -> tuple[str, str]:
+    """The pooled verdict, kept only where every training seed agrees (the module's seed rule);
+    (verdict, the per-seed rates as text, empty with one seed)."""
+    ra, rb = _seed_rates(rows, a), _seed_rates(rows, b)
+    if ra is None or rb is None or ra.keys() != rb.keys():
+        return verdict, ""
+    text = "; per training seed " + ", ".join(f"{100 * ra[k]:.0f} vs {100 * rb[k]:.0f}" for k in ra)
+    if verdict == HOLDS and not all(ra[k] > rb[k] for k in ra):
+        return NOISE, text + " (not above in every seed)"
+    if verdict == FAILS and not all(ra[k] < rb[k] for k in ra):
+        return NOISE, text + " (not below in every seed)"
+    return verdict, text
 
 
 def _direction(a: dict, b: dict) -> str:
@@ -71,8 +95,8 @@ def _pair(key, claim, rows, a: list[str], b: list[str], a_label, b_label) -> Ver
         missing = [r for r in a + b if rows.get(r) is None or not rows[r].ran]
         return Verdict(key, claim, NOT_RUN, f"rows not run: {', '.join(missing)}", CLAIMS[key])
     sa, sb = pooled([rows[r].overall for r in a]), pooled([rows[r].overall for r in b])
-    v = beats(sa, sb)
-    return Verdict(key, claim, v, f"{a_label} {rate_ci(sa)} vs {b_label} {rate_ci(sb)}; {_direction(sa, sb)}",
+    v, seeds = across_seeds(beats(sa, sb), rows, a, b)
+    return Verdict(key, claim, v, f"{a_label} {rate_ci(sa)} vs {b_label} {rate_ci(sb)}; {_direction(sa, sb)}{seeds}",
                    CLAIMS[key])
 
 
@@ -83,8 +107,9 @@ def full_best(rows: dict[str, Row], candidates: list[str]) -> Verdict:
         return Verdict(key, claim, NOT_RUN, "FAWAM or every other row not run", CLAIMS[key])
     best = max(others, key=lambda r: rows[r].overall["success_rate"])
     f, b = rows["fawam"].overall, rows[best].overall
-    return Verdict(key, claim, beats(f, b), f"FAWAM {rate_ci(f)} vs the best other row ({rows[best].label}) "
-                   f"{rate_ci(b)}; {_direction(f, b)}", CLAIMS[key])
+    v, seeds = across_seeds(beats(f, b), rows, ["fawam"], [best])
+    return Verdict(key, claim, v, f"FAWAM {rate_ci(f)} vs the best other row ({rows[best].label}) "
+                   f"{rate_ci(b)}; {_direction(f, b)}{seeds}", CLAIMS[key])
 
 
 def tau_near_best(rows: dict[str, Row], tau_tasks) -> Verdict:

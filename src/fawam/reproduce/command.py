@@ -5,6 +5,7 @@
     fawam reproduce --preset small --only eval                # the evaluations only (checkpoints exist)
     fawam reproduce --preset small --only main tau --trials 10
     fawam reproduce --preset small --report-only              # report.md from what has finished
+    fawam reproduce --preset small --train-seeds 3            # every learned row trained 3 times
 
 Steps (fawam.reproduce.plan), each the existing command on its artifact: demonstrations (`fawam
 collect`), stages 0-2 and every variant (`fawam train`: action = FAWAM "Obs+Pre", obs_only, ge_act,
@@ -52,6 +53,10 @@ class ReproduceCommand:
         "the suite every step runs on: v1 (the FR3 arm) or v0 (the floating tool)", choices=SUITE_VERSIONS))
     trials: int = field(default=20, metadata=_help("evaluation episodes per task and row (the paper: 20)"))
     perturb_trials: int = field(default=5, metadata=_help("perturbed episodes per task and row (the paper: 5)"))
+    train_seeds: int = field(default=1, metadata=_help(
+        "train and evaluate every learned row this many times, with training seeds 0..N-1 (init, batches, "
+        "noise; the same demonstrations and evaluation seeds); seed k > 0 lives in <out>/seed<k>/, and the "
+        "tables and claims pool the seeds and show each"))
     workers: int = field(default=2, metadata=_help("worker processes for collection and evaluation"))
     train_processes: int = field(default=1, metadata=_help(
         "training processes: 1 trains in this process; N > 1 runs stages 0-2 and the VLAs under "
@@ -70,7 +75,7 @@ class ReproduceCommand:
     def validate(self) -> None:
         from fawam.reproduce.plan import all_names
 
-        for name in ("trials", "perturb_trials", "workers", "train_processes", "threads"):
+        for name in ("trials", "perturb_trials", "train_seeds", "workers", "train_processes", "threads"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         unknown = [t for t in (self.tasks or ()) if t not in TASK_NAMES]
@@ -78,7 +83,9 @@ class ReproduceCommand:
             raise ValueError(f"unknown tasks {unknown}; valid: {list(TASK_NAMES)}")
         if self.mode not in EXPERT_MODES:
             raise ValueError(f"unknown expert mode {self.mode!r}; valid: {list(EXPERT_MODES)}")
-        valid = all_names()
+        from fawam.reproduce.plan import build_plan, names
+
+        valid = all_names() | names(build_plan(self))
         bad = [n for n in (self.only or ()) if n not in valid]
         if bad:
             raise ValueError(f"unknown step or group {bad} in --only; valid: {', '.join(sorted(valid))}")

@@ -70,6 +70,13 @@ class Step:
     spec: object = None
     units: float = 1.0                 # work in the step's own unit (samples, episodes, epochs): the ETA
     rate_key: str = ""                 # steps with one rate_key share a measured seconds-per-unit
+    seed: int = 0                      # the training seed index (--train-seeds): 0 is the layout above
+    base: str = ""                     # for seed k > 0, the seed-0 step's name this one repeats
+
+    @property
+    def row(self) -> str:
+        """The step's name without its training-seed suffix (run and row directories use it)."""
+        return self.base or self.name
 
 
 # ---- the rows of the paper's tables -----------------------------------------------------------------
@@ -101,8 +108,27 @@ def paths(out: str | Path, mode: str) -> dict[str, Path]:
             "report": out / "report.md"}
 
 
-def interventions_root(out: str | Path, base: str) -> Path:
-    return Path(out) / "data" / f"interventions_{base}"
+def seed_root(out: str | Path, seed: int = 0) -> Path:
+    """Where training seed `seed`'s runs, interventions and evaluations live: --out itself for
+    seed 0 (a one-seed reproduction's layout), <out>/seed<k>/ for the others."""
+    return Path(out) if seed == 0 else Path(out) / f"seed{seed}"
+
+
+def interventions_root(out: str | Path, base: str, seed: int = 0) -> Path:
+    return seed_root(out, seed) / "data" / f"interventions_{base}"
+
+
+def seeded(name: str, seed: int) -> str:
+    return name if seed == 0 else f"{name}_seed{seed}"
+
+
+def seed_copies(steps: list[Step], seed: int) -> list[Step]:
+    """Training seed `seed`'s repeat of every learned step: each training, the interventions on its
+    bases and the evaluations of learned rows (the demonstrations, the scripted rows and the drawn
+    trace are seed 0's alone). Needs point at the same seed's steps."""
+    learned = [s for s in steps if s.kind in ("train", "interventions") or (s.kind == "eval" and s.needs)]
+    return [replace(s, name=seeded(s.name, seed), base=s.name, seed=seed, groups=(*s.groups, f"seed{seed}"),
+                    needs=tuple(n if n == "collect" else seeded(n, seed) for n in s.needs)) for s in learned]
 
 
 def budget(preset: str, stage: str) -> dict:
@@ -167,6 +193,9 @@ def build_plan(cmd) -> list[Step]:
     steps.append(Step("trace", "trace", f"drawn rollout: FAWAM on perturbed {trace_task}", ("trace",),
                       ("action", "residual"), EvalSpec("action", "residual", (trace_task,), 1, perturbation=True),
                       1, "trace"))
+    first = list(steps)              # seed 0's whole run first (its report complete), then each other seed's
+    for seed in range(1, getattr(cmd, "train_seeds", 1)):
+        steps += seed_copies(first, seed)
     return steps
 
 

@@ -59,10 +59,21 @@ def _paper_cells(name: str, tasks) -> tuple[list[str], str]:
     return [f"{succ[TASK_NAMES.index(t)]}/{n}" for t in tasks], _paper_pct(name)
 
 
+def seed_spread(row) -> str:
+    """' (seeds 0, 1, 2: 72/80, 62/80, 70/80; spread 12.5 points)' for a row of several training
+    seeds; '' for one."""
+    if len(row.by_seed) < 2:
+        return ""
+    rates = [s["success_rate"] for s in row.by_seed.values()]
+    return (f"; seeds {', '.join(map(str, row.by_seed))}: {', '.join(cell(s) for s in row.by_seed.values())}, "
+            f"spread {100 * (max(rates) - min(rates)):.1f} points")
+
+
 def _row_cells(row, tasks) -> list[str]:
     if row is None or not row.ran:
         return ["not run"] * len(tasks) + [row.note if row is not None else "not run"]
-    return [cell(row.per_task.get(t)) for t in tasks] + [rate_ci(row.overall) + (f" ({row.note})" if row.note else "")]
+    return [cell(row.per_task.get(t)) for t in tasks] + \
+        [rate_ci(row.overall) + seed_spread(row) + (f" ({row.note})" if row.note else "")]
 
 
 def _success_table(rows, names_labels, tasks, paper_col: str | None) -> str:
@@ -180,7 +191,9 @@ def _config_section(cmd, commit) -> str:
              "- training budgets (steps x batch, seed): " + ", ".join(
                  f"{s} {v['steps']} x {v['batch_size']} (seed {v['seed']})" for s, v in b.items() if "steps" in v)
              + f"; stage 3: {b['residual']['epochs']} epochs",
-             "- every variant (action, obs_only, ge_act, vla_*) trains with the action stage's steps x batch"]
+             "- every variant (action, obs_only, ge_act, vla_*) trains with the action stage's steps x batch",
+             f"- training seeds: {cmd.train_seeds} (seed k adds k to every training's seed above; seed k > 0 "
+             "under seed<k>/; each learned row pools its seeds' episodes, the spread is shown)"]
     return "\n".join(lines)
 
 

@@ -4,6 +4,10 @@ their Wilson intervals, times to success, failure reasons and provenance.
 
     row = row_result("fawam", "FAWAM", info, tasks, trials)      # from an eval_info.json dict
     rows = load_rows(plan, ctx, ledger)                           # every eval step: a row or "not run"
+
+With --train-seeds N, a learned row is evaluated once per training seed; `load_rows` gives the
+row pooled over the seeds that ran (`merge_seeds`: successes, episodes, times and failures added)
+with each seed's overall success in `by_seed`, so every table and claim reads one row either way.
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ class Row:
     checkpoint_ids: dict | None = None
     git_commits: tuple = ()
     seeds: dict | None = None
+    by_seed: dict = field(default_factory=dict)     # training seed -> overall success_stats (N > 1 seeds)
+    seeds_planned: int = 1
 
     @property
     def ran(self) -> bool:
@@ -39,7 +45,10 @@ class Row:
 
     @property
     def complete(self) -> bool:
-        return self.ran and self.overall["episodes"] == len(self.tasks) * self.trials
+        """Every planned episode ran (of every planned training seed)."""
+        seeds = len(self.by_seed) or 1
+        return self.ran and seeds == self.seeds_planned and \
+            self.overall["episodes"] == len(self.tasks) * self.trials * seeds
 
 
 def row_result(name: str, label: str, info: dict, tasks, trials: int) -> Row:
@@ -64,34 +73,79 @@ def row_result(name: str, label: str, info: dict, tasks, trials: int) -> Row:
     return row
 
 
+def pooled(stats: list[dict]) -> dict:
+    """success_stats of several rows (or seeds) taken together: successes and episodes added."""
+    from fawam.eval.stats import wilson_interval
+
+    k, n = sum(s["successes"] for s in stats), sum(s["episodes"] for s in stats)
+    return {"successes": k, "episodes": n, "success_rate": k / n, "wilson_95": list(wilson_interval(k, n))}
+
+
+def merge_seeds(rows: dict[int, Row]) -> Row:
+    """One row from the same row's evaluations under several training seeds (seed -> Row): the
+    ones that ran pooled, each seed's overall kept in `by_seed`; the note names the seeds missing."""
+    first = rows[min(rows)]
+    ran = {k: r for k, r in sorted(rows.items()) if r.ran}
+    out = Row(first.name, first.label, first.tasks, first.trials, config_id=None, seeds=first.seeds,
+              seeds_planned=len(rows))
+    if not ran:
+        out.note = first.note
+        return out
+
+    out.by_seed = {k: r.overall for k, r in ran.items()}
+    out.overall = pooled(list(out.by_seed.values()))
+    out.per_task = {t: pooled([r.per_task[t] for r in ran.values() if t in r.per_task]) for t in first.tasks
+                    if any(t in r.per_task for r in ran.values())}
+    out.times_s = {t: [x for r in ran.values() for x in r.times_s.get(t, [])] for t in first.tasks}
+    out.failures = sum((r.failures for r in ran.values()), Counter())
+    lat = sorted(r.latency_median_s for r in ran.values() if r.latency_median_s is not None)
+    out.latency_median_s = lat[len(lat) // 2] if lat else None
+    out.git_commits = tuple(sorted({c for r in ran.values() for c in r.git_commits}))
+    out.checkpoint_ids = {f"seed {k}": r.checkpoint_ids for k, r in ran.items()}
+    out.config_id = ", ".join(str(r.config_id) for r in ran.values())
+    missing = [str(k) for k in rows if k not in ran]
+    notes = [f"seed {k}: {r.note}" for k, r in ran.items() if r.note]
+    if missing:
+        notes.append(f"training seeds {', '.join(missing)} not run")
+    out.note = "; ".join(notes)
+    return out
+
+
 def load_rows(plan, ctx, ledger) -> dict[str, Row]:
-    """Every eval step of the plan as a row; rows without an eval_info.json say why not."""
+    """Every eval step of the plan as a row (pooled over training seeds); rows without an
+    eval_info.json say why not."""
+    by_row: dict[str, dict[int, Row]] = {}
+    for step, row in _load_step_rows(plan, ctx, ledger):
+        by_row.setdefault(row.name, {})[step.seed] = row
+    return {name: seeds[0] if len(seeds) == 1 else merge_seeds(seeds) for name, seeds in by_row.items()}
+
+
+def _load_step_rows(plan, ctx, ledger):
     from fawam.eval.run import INFO_FILE
     from fawam.reproduce.steps import eval_command, eval_dir, expected_config_id
 
-    rows = {}
+    """(step, row) of every eval step."""
     for step in (s for s in plan if s.kind == "eval"):
-        name = step.name.removeprefix("eval_")
+        name = step.row.removeprefix("eval_")
         entry = ledger.stages.get(step.name, {})
         why = {"failed": f"failed: {entry.get('error', '')}", "blocked": f"blocked: needs {', '.join(entry.get('needs', []))}"}
         path = eval_dir(step, ctx) / INFO_FILE
         try:
             info = json.loads(path.read_text())
         except (OSError, ValueError):
-            rows[name] = Row(name, step.label, step.spec.tasks, step.spec.trials,
-                             note="not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
+            yield step, Row(name, step.label, step.spec.tasks, step.spec.trials,
+                            note="not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
             continue
         expected = expected_config_id(eval_command(step, ctx))
         if info.get("config_id") != expected:   # made with other checkpoints or settings: not this run's row
-            rows[name] = Row(name, step.label, step.spec.tasks, step.spec.trials,
-                             note=f"not run with this run's checkpoints and settings (stale {INFO_FILE}, config "
-                                  f"{info.get('config_id')}; expected {expected})")
+            yield step, Row(name, step.label, step.spec.tasks, step.spec.trials,
+                            note=f"not run with this run's checkpoints and settings (stale {INFO_FILE}, config "
+                                 f"{info.get('config_id')}; expected {expected})")
             continue
         row = row_result(name, step.label, info, step.spec.tasks, step.spec.trials)
         if entry.get("status") in why:          # the numbers on disk predate a failed rerun
             row.note = "; ".join(filter(None, [row.note, f"last attempt {why[entry['status']]}"]))
-        rows[name] = row
-    return rows
+        yield step, row
 
 
 # ---- formatting ----------------------------------------------------------------------------------

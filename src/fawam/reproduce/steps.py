@@ -28,7 +28,7 @@ from pathlib import Path
 
 from fawam.presets import (COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
                            get_preset)
-from fawam.reproduce.plan import Step, budget, interventions_root, paths
+from fawam.reproduce.plan import Step, budget, interventions_root, paths, seed_root
 from fawam.train.table import stage_entry
 
 TRACE_FILE = "trace.json"
@@ -44,8 +44,11 @@ class Context:
     def paths(self) -> dict[str, Path]:
         return paths(self.cmd.out_dir, self.cmd.mode)
 
-    def final(self, run: str) -> Path:
-        return self.paths["runs"] / run / "final"
+    def runs(self, seed: int = 0) -> Path:
+        return seed_root(self.cmd.out_dir, seed) / "runs"
+
+    def final(self, run: str, seed: int = 0) -> Path:
+        return self.runs(seed) / run / "final"
 
 
 def _read_json(path: Path) -> dict | None:
@@ -100,7 +103,7 @@ def _collect(step: Step, ctx: Context) -> dict:
 
 
 def _interventions_policy(step: Step, ctx: Context) -> str:
-    return str(ctx.final(step.spec))
+    return str(ctx.final(step.spec, step.seed))
 
 
 def _intervention_counts(preset: str) -> tuple[int, int]:
@@ -110,7 +113,7 @@ def _intervention_counts(preset: str) -> tuple[int, int]:
 
 def _interventions_done(step: Step, ctx: Context) -> bool:
     n = sum(_intervention_counts(ctx.cmd.preset))
-    return _store_complete(interventions_root(ctx.cmd.out_dir, step.spec), ctx.tasks, n, "policy",
+    return _store_complete(interventions_root(ctx.cmd.out_dir, step.spec, step.seed), ctx.tasks, n, "policy",
                            _interventions_policy(step, ctx))
 
 
@@ -120,7 +123,7 @@ def _interventions(step: Step, ctx: Context) -> dict:
 
     c = ctx.cmd
     n, n_perturbed = _intervention_counts(c.preset)
-    root, policy = interventions_root(c.out_dir, step.spec), _interventions_policy(step, ctx)
+    root, policy = interventions_root(c.out_dir, step.spec, step.seed), _interventions_policy(step, ctx)
     out = {t: collect_interventions(t, n, root, policy=policy, workers=c.workers, first_seed=INTERVENTION_FIRST_SEED,
                                     progress=c.progress, perturbed_episodes=n_perturbed,
                                     suite_version=c.suite_version) for t in ctx.tasks}
@@ -135,13 +138,24 @@ def train_command(step: Step, ctx: Context):
     from fawam.train.command import TrainCommand
 
     spec, c = step.spec, ctx.cmd
-    kw = {"stage": spec.stage, "preset": c.preset, "data": str(ctx.paths["demos"]), "out": str(ctx.paths["runs"]),
+    kw = {"stage": spec.stage, "preset": c.preset, "data": str(ctx.paths["demos"]), "out": str(ctx.runs(step.seed)),
           "tasks": tuple(c.tasks) if c.tasks else None, "progress": c.progress, "threads": c.threads,
           **spec.fields}
     if spec.stage == "residual":
-        kw["intervention_data"] = (str(interventions_root(c.out_dir, spec.intervention_base)),)
-        kw["force_encoder"] = "fresh" if spec.force_encoder == "fresh" else str(ctx.final(spec.force_encoder))
+        kw["intervention_data"] = (str(interventions_root(c.out_dir, spec.intervention_base, step.seed)),)
+        kw["force_encoder"] = ("fresh" if spec.force_encoder == "fresh"
+                               else str(ctx.final(spec.force_encoder, step.seed)))
     return TrainCommand(**kw)
+
+
+def train_seed(step: Step, ctx: Context) -> int:
+    """The seed (init, batches, noise) of the step's training: the preset's, plus the training seed
+    index of a --train-seeds repeat."""
+    return budget(ctx.cmd.preset, step.spec.stage).get("seed", 0) + step.seed
+
+
+def train_overrides(step: Step, ctx: Context) -> dict:
+    return {"seed": train_seed(step, ctx)} if step.seed else {}
 
 
 def train_argv(cmd) -> list[str]:
@@ -167,7 +181,7 @@ def _same_path(a, b) -> bool:
 
 
 def _run_dir(step: Step, ctx: Context) -> Path:
-    return ctx.paths["runs"] / (train_command(step, ctx).run_name or step.name)
+    return ctx.runs(step.seed) / (train_command(step, ctx).run_name or step.row)
 
 
 def _train_done(step: Step, ctx: Context) -> bool:
@@ -176,6 +190,8 @@ def _train_done(step: Step, ctx: Context) -> bool:
     if not cfg or cfg.get("stage") != cmd.stage or sorted(cfg.get("data", {}).get("tasks", ())) != sorted(ctx.tasks):
         return False
     b, train = budget(ctx.cmd.preset, cmd.stage), cfg.get("train", {})
+    if train.get("seed", 0) != train_seed(step, ctx):
+        return False
     if cmd.stage == "residual":
         roots = cfg["data"].get("root", [])
         return (train.get("epochs") == b["epochs"] and cfg.get("model", {}).get("variant") == cmd.variant
@@ -191,11 +207,12 @@ def _train(step: Step, ctx: Context) -> dict:
         launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(n),
                   "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
                   "--main_process_port", str(29650 + os.getpid() % 1000), "-m", "fawam", "train"]
-        subprocess.run([*launch, *train_argv(dataclasses.replace(cmd, threads=cmd.threads or 1))], check=True)
+        seed = [f"--seed={v}" for v in train_overrides(step, ctx).values()]
+        subprocess.run([*launch, *train_argv(dataclasses.replace(cmd, threads=cmd.threads or 1)), *seed], check=True)
         return {"processes": n}
     from fawam.train.command import run
 
-    result = run(cmd, {})
+    result = run(cmd, train_overrides(step, ctx))
     return {k: result.get(k) for k in ("step", "train_seconds", "val_loss", "epochs") if k in result}
 
 
@@ -206,14 +223,14 @@ def lockstep_partners(step: Step, pending: list[Step], ctx: Context) -> list[Ste
     if step.kind != "train" or step.spec.stage != "action" or ctx.cmd.train_processes > 1:
         return []
     return [s for s in pending if s is not step and s.kind == "train" and s.spec.stage == "action"
-            and s.needs == step.needs]
+            and s.needs == step.needs and s.seed == step.seed]
 
 
 def train_together(steps: list[Step], ctx: Context) -> list[dict]:
     """Run `steps` (a step and its lockstep partners) as one lockstep training; a detail per step."""
     from fawam.train.command import run_together
 
-    results = run_together([train_command(s, ctx) for s in steps])
+    results = run_together([train_command(s, ctx) for s in steps], [train_overrides(s, ctx) for s in steps])
     names = [s.name for s in steps]
     return [{**{k: r.get(k) for k in ("step", "train_seconds", "val_loss") if k in r},
              "trained_together": names, "feature_memo": r.get("feature_memo")} for r in results]
@@ -225,8 +242,8 @@ def eval_command(step: Step, ctx: Context, out: Path | None = None):
     from fawam.eval.config import EvalCommand
 
     s, c = step.spec, ctx.cmd
-    policy = s.policy if s.policy.startswith("scripted:") else str(ctx.final(s.policy))
-    return EvalCommand(policy=policy, corrector=str(ctx.final(s.corrector)) if s.corrector else None,
+    policy = s.policy if s.policy.startswith("scripted:") else str(ctx.final(s.policy, step.seed))
+    return EvalCommand(policy=policy, corrector=str(ctx.final(s.corrector, step.seed)) if s.corrector else None,
                        corrector_hz=s.corrector_hz, tasks=tuple(s.tasks), trials=s.trials,
                        perturbation=s.perturbation, tau=s.tau, latency_aware=s.latency_aware, workers=c.workers,
                        suite_version=c.suite_version,
@@ -234,7 +251,7 @@ def eval_command(step: Step, ctx: Context, out: Path | None = None):
 
 
 def eval_dir(step: Step, ctx: Context) -> Path:
-    return ctx.paths["eval"] / step.name.removeprefix("eval_")
+    return seed_root(ctx.cmd.out_dir, step.seed) / "eval" / step.row.removeprefix("eval_")
 
 
 def expected_config_id(cmd) -> str | None:

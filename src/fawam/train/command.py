@@ -101,7 +101,7 @@ def run_options(cmd: TrainCommand, overrides: dict):
                       force_encoder=cmd.force_encoder)
 
 
-def run_together(cmds: list[TrainCommand]) -> list[dict]:
+def run_together(cmds: list[TrainCommand], overrides: list[dict] | None = None) -> list[dict]:
     """Train several runs in one process in lockstep (fawam.train.trainer.run_stages_together):
     action-stage variants on one video checkpoint compute its hidden states once per step for all
     of them; each run's weights, curve and checkpoints are the ones `run` gives it alone."""
@@ -115,7 +115,7 @@ def run_together(cmds: list[TrainCommand]) -> list[dict]:
         raise ValueError("runs trained together must be of one stage and thread count")
     torch.set_num_threads(cmds[0].threads or stage_entry(cmds[0].stage).threads or max(1, os.cpu_count() or 1))
     t0 = time.perf_counter()
-    opts = [run_options(c, {}) for c in cmds]
+    opts = [run_options(c, o) for c, o in zip(cmds, overrides or [{}] * len(cmds))]
     stages = [stage_entry(c.stage).build(o, None) for c, o in zip(cmds, opts)]
     results = run_stages_together(stages, [o.run_dir for o in opts], resume=all(c.resume == "auto" for c in cmds),
                                   progress=cmds[0].progress)
