@@ -164,11 +164,15 @@ def _provenance_table(rows) -> str:
     for r in rows.values():
         if not r.ran:
             continue
-        ids = r.checkpoint_ids or {}
-        pol = ids.get("policy")
-        pol = pol if isinstance(pol, str) else ", ".join(f"{k} {v}" for k, v in sorted((pol or {}).items()))
-        cor = ids.get("corrector")
-        cor = "-" if not cor else ", ".join(f"{k} {v}" for k, v in sorted(cor.items()))
+        def modules(ids: dict, key: str) -> str:
+            m = ids.get(key)
+            return m if isinstance(m, str) else ", ".join(f"{k} {v}" for k, v in sorted((m or {}).items())) or "-"
+
+        per_seed = r.checkpoint_ids if r.by_seed else {"": r.checkpoint_ids}   # merge_seeds: "seed k" -> ids
+        pol = "; ".join(f"{s}: {modules(i or {}, 'policy')}" if s else modules(i or {}, "policy")
+                        for s, i in per_seed.items())
+        cor = "; ".join(f"{s}: {modules(i or {}, 'corrector')}" if s else modules(i or {}, "corrector")
+                        for s, i in per_seed.items())
         seeds = r.seeds or {}
         body.append([r.name, r.config_id or "-", pol, cor, ", ".join(r.git_commits),
                      f"{seeds.get('first')} + 0..{r.trials - 1}"])
