@@ -257,26 +257,33 @@ MIXED_PRECISION = ("no", "bf16", "fp16")
 SCHEDULES = ("constant", "cosine")
 
 
+def _h(default, text: str):
+    """A config field with its `fawam train --help` text (fawam.cli.add_options reads `help`)."""
+    return field(default=default, metadata={"help": text})
+
+
 @dataclass
 class StageConfig:
-    steps: int = 1000
-    batch_size: int = 16              # global batch (all processes together)
-    lr: float = 3e-4
-    warmup_steps: int = 100           # linear warmup, then the schedule
-    schedule: str = "constant"        # after warmup: constant (paper) or cosine (decays to 0 at `steps`)
-    betas: tuple = (0.9, 0.95)
-    eps: float = 1e-8
-    weight_decay: float = 1e-5
-    grad_clip: float = 1.0
-    mixed_precision: str = "no"       # "bf16" for the paper preset on GPUs
-    log_every: int = 10               # metrics.csv row every n steps
-    ckpt_every: int = 200             # resumable checkpoint every n steps (and at the end)
-    keep_checkpoints: int = 2         # older step checkpoints are deleted
-    eval_every: int = 0               # held-out loss every n steps (0: only at the end)
-    eval_samples: int = 64            # held-out windows for that loss (fixed, seeded)
-    anchor_stride: int = 1            # stages 1-2: every n-th frame starts a window
-    ae_frame_stride: int = 4          # stage 0: every n-th frame of every view goes in the image pool
-    seed: int = 0
+    steps: int = _h(1000, "optimiser steps")
+    batch_size: int = _h(16, "global batch (all processes together)")
+    lr: float = _h(3e-4, "peak learning rate (AdamW)")
+    warmup_steps: int = _h(100, "linear warmup steps, then the schedule")
+    schedule: str = field(default="constant", metadata={
+        "help": "after warmup: constant (the paper's) or cosine (decays to 0 at --steps)", "choices": SCHEDULES})
+    betas: tuple = _h((0.9, 0.95), "AdamW betas")
+    eps: float = _h(1e-8, "AdamW eps")
+    weight_decay: float = _h(1e-5, "AdamW weight decay (matrices only)")
+    grad_clip: float = _h(1.0, "gradient norm clip (0: none)")
+    mixed_precision: str = field(default="no", metadata={
+        "help": "bf16 for the paper preset on GPUs", "choices": MIXED_PRECISION})
+    log_every: int = _h(10, "a metrics.csv row every n steps")
+    ckpt_every: int = _h(200, "a resumable checkpoint every n steps (and at the end)")
+    keep_checkpoints: int = _h(2, "step checkpoints kept (older ones are deleted)")
+    eval_every: int = _h(0, "held-out loss every n steps (0: only at the end)")
+    eval_samples: int = _h(64, "held-out windows for that loss (fixed, seeded)")
+    anchor_stride: int = _h(1, "stages 1-2 and the VLAs: every n-th frame starts a window")
+    ae_frame_stride: int = _h(4, "stage 0: every n-th frame of every view goes in the image pool")
+    seed: int = _h(0, "model init, batches and noise (a different seed is a retrain)")
 
     def validate(self) -> None:
         for name in ("steps", "batch_size", "log_every", "ckpt_every", "keep_checkpoints", "eval_samples",
@@ -312,18 +319,18 @@ class StageConfig:
 class ResidualTrainConfig:
     """Stage 3's recipe (Appendix), in epochs; the trainer's StageConfig is derived from it."""
 
-    epochs: int = 500
-    per_class: int = 64               # 64 intervention + 64 non-intervention samples per batch
+    epochs: int = _h(500, "stage 3: training epochs")
+    per_class: int = _h(64, "stage 3: intervention and as many non-intervention samples per batch")
     lr: float = 3e-4
     betas: tuple = (0.9, 0.999)
     eps: float = 1e-8
     weight_decay: float = 1e-6
-    lambda_gate: float = 1.0
+    lambda_gate: float = _h(1.0, "stage 3: weight of the gate's loss")
     seed: int = 0
-    ckpt_every_epochs: int = 25
-    eval_every_epochs: int = 5
-    heldout_every: int = 10
-    max_steps_per_epoch: int = 0      # 0: the training set's size / batch (smoke runs cap it)
+    ckpt_every_epochs: int = _h(25, "stage 3: a resumable checkpoint every n epochs")
+    eval_every_epochs: int = _h(5, "stage 3: held-out metrics every n epochs")
+    heldout_every: int = _h(10, "stage 3: episodes with seed %% n == n - 1 are held out")
+    max_steps_per_epoch: int = _h(0, "stage 3: cap on steps per epoch (0: the training set / batch; smoke runs)")
 
     def validate(self) -> None:
         for name in ("epochs", "per_class", "ckpt_every_epochs", "eval_every_epochs", "heldout_every"):
