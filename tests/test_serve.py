@@ -134,12 +134,18 @@ def test_a_scripted_policy_over_the_network_drives_the_loop_exactly_as_in_proces
     assert np.array_equal(here.trace["command"], there.trace["command"])
 
 
-def test_eval_remote_gives_the_in_process_outcomes_on_the_same_seeds(tmp_path):
+def test_eval_remote_gives_the_in_process_outcomes_on_the_same_seeds(tmp_path, monkeypatch):
+    import fawam.eval.run as run_module
+
+    reads = []
+    real = run_module.remote_metadata
+    monkeypatch.setattr(run_module, "remote_metadata", lambda url: reads.append(url) or real(url))
     server = serve("scripted:privileged", suite_version="v0")        # _cmd evaluates on v0
     try:
         remote = run_eval(_cmd(tmp_path / "remote", policy=None, remote=server.url))
     finally:
         server.stop()
+    assert reads == [server.url]       # one connection reads the suite and the model id before the episodes
     here = run_eval(_cmd(tmp_path / "here"))
     strip = lambda info: [{k: v for k, v in r.items() if k not in (*TIMING, "config_id")}  # noqa: E731
                           for r in info["episodes"]]

@@ -103,20 +103,26 @@ def episode_config(cmd: EvalCommand, checkpoint_ids: dict, runtime: RuntimeConfi
     return config
 
 
-def with_suite_version(cmd: EvalCommand) -> EvalCommand:
+def remote_metadata(url: str) -> dict:
+    """The metadata a policy server sends on connecting (one short connection)."""
+    from fawam.runtime.remote import RemotePolicy
+
+    with RemotePolicy(url) as remote:
+        return dict(remote.metadata)
+
+
+def with_suite_version(cmd: EvalCommand, server_metadata: dict | None = None) -> EvalCommand:
     """`cmd` with its suite version decided: the one asked for, else the policy's training suite
     (a checkpoint trained before the suite had versions: v0; a policy server's: the one its
     metadata names), else the default. A policy is evaluated on another suite than its own only
-    with `other_suite`."""
+    with `other_suite`. `server_metadata`: a policy server's metadata already read (else a
+    connection reads it)."""
     import dataclasses
 
     from fawam.policies.load import policy_suite_version
 
     if cmd.remote:
-        from fawam.runtime.remote import RemotePolicy
-
-        with RemotePolicy(cmd.remote) as remote:
-            trained = remote.metadata.get("suite_version")
+        trained = (server_metadata if server_metadata is not None else remote_metadata(cmd.remote)).get("suite_version")
     else:
         trained = policy_suite_version(cmd.policy)
     version = cmd.suite_version or trained or DEFAULT_SUITE_VERSION

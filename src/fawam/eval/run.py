@@ -30,14 +30,15 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from fawam.eval.config import EvalCommand, config_id, episode_config, runtime_config, with_suite_version
+from fawam.eval.config import (EvalCommand, config_id, episode_config, remote_metadata, runtime_config,
+                               with_suite_version)
 from fawam.files import to_jsonable, write_text_atomic
 
 CONFIG_FILE = "config.json"
 INFO_FILE = "eval_info.json"
 
 
-def checkpoint_ids(cmd: EvalCommand) -> dict:
+def checkpoint_ids(cmd: EvalCommand, server_metadata: dict | None = None) -> dict:
     """The module ids (config.json "modules") of the policy and corrector checkpoints;
     'scripted:<mode>' for a scripted policy, the server's model_id for a remote one, None for no
     corrector."""
@@ -49,10 +50,7 @@ def checkpoint_ids(cmd: EvalCommand) -> dict:
         return read_config(existing_checkpoint(directory, what))["modules"]
 
     if cmd.remote:
-        from fawam.runtime.remote import RemotePolicy
-
-        with RemotePolicy(cmd.remote) as remote:
-            policy = remote.metadata.get("model_id")
+        policy = (server_metadata if server_metadata is not None else remote_metadata(cmd.remote)).get("model_id")
     else:
         kind, arg = parse_policy_spec(cmd.policy)
         policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
@@ -224,8 +222,9 @@ def run_eval(cmd: EvalCommand) -> dict:
 
     cmd.validate()
     corrector = load_checkpoints(cmd)
-    cmd = with_suite_version(cmd)
-    ids, runtime = checkpoint_ids(cmd), runtime_config(cmd)
+    meta = remote_metadata(cmd.remote) if cmd.remote else None      # one connection reads what both need
+    cmd = with_suite_version(cmd, meta)
+    ids, runtime = checkpoint_ids(cmd, meta), runtime_config(cmd)
     config = episode_config(cmd, ids, runtime)
     cid = config_id(to_jsonable(config))
     out = cmd.out_dir
