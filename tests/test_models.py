@@ -327,6 +327,28 @@ def test_obs_switch_off_removes_the_force_encoder_and_offsets_and_ignores_wrench
     assert torch.equal(out, no_obs(z, alpha, b["video_hidden"], b["proprio"], 3 * b["wrench_window"]))
 
 
+@pytest.mark.parametrize("entry", ["token", "both"])
+def test_c_t_as_a_token_is_one_more_token_that_the_reading_moves(entry):
+    cfg = dataclasses.replace(tiny().action, force_entry=entry)
+    model = ActionDiT(cfg)
+    names = {n for n, _ in model.named_parameters()}
+    assert any(n.startswith("force_token.") for n in names)
+    assert any(n.startswith("force_mlps.") for n in names) == (entry == "both")
+    assert model.pos_embed.shape[0] == cfg.chunk_len + 2
+    randomise_(model)
+    b = action_batch(cfg)
+    z, alpha = torch.randn(2, cfg.chunk_len, cfg.z_dim), torch.rand(2)
+    run = lambda w: model(z, alpha, b["video_hidden"], b["proprio"], w)  # noqa: E731
+    out = run(b["wrench_window"])
+    assert out.shape == (2, cfg.chunk_len, cfg.z_dim) and not torch.allclose(out, run(3 * b["wrench_window"]))
+    actions, wrench = model.sample(b["video_hidden"], b["proprio"], b["wrench_window"], steps=2)
+    assert actions.shape == (2, cfg.chunk_len, cfg.action_dim) and wrench.shape == (2, cfg.chunk_len, 6)
+    with pytest.raises(ValueError, match="force_entry"):
+        dataclasses.replace(cfg, force_entry="cross")
+    plain = ActionDiT(dataclasses.replace(cfg, use_force_obs=False))     # no "Obs": no token either
+    assert plain.pos_embed.shape[0] == cfg.chunk_len + 1 and not any("force" in n for n, _ in plain.named_parameters())
+
+
 def test_pre_switch_off_predicts_actions_only_and_drops_the_force_loss():
     cfg = dataclasses.replace(tiny().action, lambda_force=2.0)
     b = action_batch(cfg)

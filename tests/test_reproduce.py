@@ -104,6 +104,22 @@ def test_train_seeds_repeat_every_learned_step_under_its_own_root_and_seed():
         ["obs_only_seed1", "ge_act_seed1"]
 
 
+def test_force_entry_rows_add_two_decoder_variants_trained_in_stage_2s_lockstep():
+    _, plain = _plan()
+    assert not [n for n in plain if "token" in n or "both" in n]
+    cmd, plan = _plan(force_entry_rows=True, train_seeds=2, tasks=(TASK,), threads=1)
+    ctx = Context(cmd, (TASK,))
+    for run, entry in (("action_token", "token"), ("action_both", "both")):
+        tc = train_command(plan[run], ctx)
+        assert (tc.stage, tc.force_entry, tc.run_name) == ("action", entry, run)
+        assert options(TrainCommand, build_parser().parse_args(["train", *train_argv(tc)])) == tc
+        assert eval_command(plan[f"eval_fawam_base_{entry}"], ctx).policy.endswith(f"runs/{run}/final")
+        assert eval_command(plan[f"eval_fawam_base_{entry}"], ctx).corrector is None
+        assert f"{run}_seed1" in plan and f"eval_fawam_base_{entry}_seed1" in plan
+    assert [s.name for s in lockstep_partners(plan["action"], list(plan.values()), ctx)] == \
+        ["obs_only", "ge_act", "action_token", "action_both"]
+
+
 def test_a_training_seed_reaches_the_trainer_and_a_run_of_another_seed_is_not_done(tmp_path):
     from synthetic_store import write_synthetic_store
 

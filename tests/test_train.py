@@ -115,6 +115,21 @@ def test_checkpoint_round_trip_reproduces_the_policys_outputs_exactly(tiny_run, 
     assert first[0].shape == (8, 6) and first[1].shape == (8, 6)
 
 
+def test_a_decoder_reading_c_t_as_a_token_trains_and_loads_as_a_policy_whose_chunk_the_wrench_moves(tiny_run,
+                                                                                                      tmp_path):
+    tmp, _ = tiny_run
+    o = dataclasses.replace(opts(tmp, "action", force_entry="token"), out=str(tmp_path),
+                            init=str(tmp / "run" / "video" / "final"))
+    run_stage(build_stage(o), o.run_dir, progress=False)
+    assert read_config(o.run_dir / "final")["model"]["action"]["force_entry"] == "token"
+    policy = FawamPolicy.from_pretrained(o.run_dir / "final")
+    assert policy.action.force_token is not None and policy.action.force_mlps is None
+    obs = obs_from_store(tmp)
+    actions, _ = policy.predict_chunk(obs)
+    pushed, _ = policy.predict_chunk({**obs, "wrench": -obs["wrench"]})
+    assert actions.shape == (8, 6) and not np.allclose(actions, pushed)
+
+
 def test_every_checkpoint_records_its_policy_type_and_one_written_before_loads_by_its_stage(tiny_run, tmp_path):
     from fawam.policies.load import load_checkpoint
 

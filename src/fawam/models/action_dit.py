@@ -9,7 +9,9 @@ zero-initialised so at init the decoder is exactly GE-Act's. One joint linear pr
 [actions, wrenches]; the loss is L_action + lambda_F * L_force.
 
 Ablations (paper Table 2): use_force_obs=False drops Enc_f and the offsets (no "Obs");
-predict_wrench=False drops the wrench half of Z and L_force (no "Pre").
+predict_wrench=False drops the wrench half of Z and L_force (no "Pre"). Where c_t enters
+(`force_entry`, beyond the paper): "adaln" (the paper's offsets), "token" (c_t projected to one
+more token the chunk attends to, as TA-VLA's F/T token; no offsets) or "both".
 """
 
 from dataclasses import dataclass, field
@@ -20,6 +22,8 @@ import torch.nn as nn
 from .flow import action_wrench_loss, euler_sample, interpolate, sample_alpha, velocity_target
 from .force import ForceEncoder, ForceEncoderConfig
 from .layers import DiTBlock, FinalLayer, TimestepEmbedder, init_linears_
+
+FORCE_ENTRIES = ("adaln", "token", "both")
 
 
 @dataclass
@@ -35,14 +39,32 @@ class ActionDiTConfig:
     mlp_ratio: float = 4.0
     video_dim: int = 192          # width of the video hidden states
     use_force_obs: bool = True    # "Obs": Enc_f + force-conditioned AdaLN offsets
+    force_entry: str = "adaln"    # where c_t enters with "Obs": adaln (paper) | token | both
     predict_wrench: bool = True   # "Pre": joint action-wrench prediction and L_force
     lambda_force: float = 1.0     # lambda_F (Appendix: 1)
     alpha_dist: str = "uniform"
     force: ForceEncoderConfig = field(default_factory=ForceEncoderConfig)
 
+    def __post_init__(self):
+        if self.force_entry not in FORCE_ENTRIES:
+            raise ValueError(f"ActionDiTConfig.force_entry {self.force_entry!r} not in {FORCE_ENTRIES}")
+
     @property
     def z_dim(self):
         return self.action_dim + (self.wrench_dim if self.predict_wrench else 0)
+
+    @property
+    def force_offsets(self) -> bool:
+        return self.use_force_obs and self.force_entry in ("adaln", "both")
+
+    @property
+    def force_token(self) -> bool:
+        return self.use_force_obs and self.force_entry in ("token", "both")
+
+    @property
+    def prefix_len(self) -> int:
+        """Tokens before the chunk's: proprio, and c_t's token where it has one."""
+        return 1 + int(self.force_token)
 
 
 class ActionDiT(nn.Module):
@@ -52,16 +74,19 @@ class ActionDiT(nn.Module):
         D = c.hidden_dim
         self.z_embed = nn.Linear(c.z_dim, D)
         self.proprio_embed = nn.Linear(c.proprio_dim, D)
-        self.pos_embed = nn.Parameter(torch.zeros(1 + c.chunk_len, D))  # token 0 = proprio
+        self.pos_embed = nn.Parameter(torch.zeros(c.prefix_len + c.chunk_len, D))  # [proprio, (c_t), z]
         self.t_embedder = TimestepEmbedder(D)
         self.blocks = nn.ModuleList(
             DiTBlock(D, c.num_heads, c.mlp_ratio, context_dim=c.video_dim) for _ in range(c.depth))
-        self.force_encoder, self.force_mlps = None, None
+        self.force_encoder, self.force_mlps, self.force_token = None, None, None
         if c.use_force_obs:
             self.force_encoder = ForceEncoder(c.force)
+        if c.force_offsets:
             self.force_mlps = nn.ModuleList(                            # MLP_f^(i), one per block
                 nn.Sequential(nn.Linear(c.force.out_dim, D), nn.GELU(), nn.Linear(D, 6 * D))
                 for _ in range(c.depth))
+        if c.force_token:
+            self.force_token = nn.Linear(c.force.out_dim, D)           # c_t as one more token
         self.final_layer = FinalLayer(D, c.z_dim)                      # joint [actions, wrenches]
         self.initialize_weights()
 
@@ -95,18 +120,25 @@ class ActionDiT(nn.Module):
                              "the decoder needs one action block per video block")
         return [block.cross_attn.project_context(h) for block, h in zip(self.blocks, video_hidden)]
 
-    def force_offsets(self, wrench_window):
-        """MLP_f^(i)(c_t) for every block, [B, 6D] each; None without force input (or "Obs" off)."""
+    def force_inputs(self, wrench_window):
+        """(MLP_f^(i)(c_t) for every block, [B, 6D] each, or None; c_t's token [B, D] or None):
+        both None without force input (or "Obs" off)."""
         if self.force_encoder is None or wrench_window is None:
-            return None
+            return None, None
         c_t = self.force_encoder(wrench_window)                         # [B, force_dim]
-        return [mlp(c_t) for mlp in self.force_mlps]
+        offsets = [mlp(c_t) for mlp in self.force_mlps] if self.force_mlps is not None else None
+        return offsets, (self.force_token(c_t) if self.force_token is not None else None)
 
     # ----------------------------------------------------------------------------- model
 
-    def velocity(self, z_noisy, alpha, context_kv, proprio, offsets=None):
-        """z_noisy [B, T, z_dim] at flow time alpha [B] -> velocity [B, T, z_dim]."""
-        x = torch.cat([self.proprio_embed(proprio)[:, None], self.z_embed(z_noisy)], dim=1)  # [B, 1+T, D]
+    def velocity(self, z_noisy, alpha, context_kv, proprio, force=(None, None)):
+        """z_noisy [B, T, z_dim] at flow time alpha [B] -> velocity [B, T, z_dim]; `force` is
+        `force_inputs`' (offsets, token)."""
+        offsets, token = force
+        prefix = [self.proprio_embed(proprio)[:, None]]
+        if self.force_token is not None:       # its slot is there with or without a reading
+            prefix.append(token[:, None] if token is not None else prefix[0].new_zeros(prefix[0].shape))
+        x = torch.cat([*prefix, self.z_embed(z_noisy)], dim=1)         # [B, prefix + T, D]
         x = x + self.pos_embed
         c = self.t_embedder(alpha)                                      # [B, D]
         for i, block in enumerate(self.blocks):
@@ -114,13 +146,13 @@ class ActionDiT(nn.Module):
             if offsets is not None:
                 u = u + offsets[i]                                      # u_bar = u + MLP_f^(i)(c_t)
             x = block(x, u, context_kv[i])
-        return self.final_layer(x[:, 1:], c)                            # drop the proprio token
+        return self.final_layer(x[:, len(prefix):], c)                  # drop the proprio (and c_t) token
 
     def forward(self, z_noisy, alpha, video_hidden, proprio, wrench_window=None):
         """z_noisy [B, T, z_dim]; alpha [B]; video_hidden: list of [B, N, D_video], one per block;
         proprio [B, P]; wrench_window [B, 60, 6] or None -> velocity [B, T, z_dim]."""
         return self.velocity(z_noisy, alpha, self.encode_context(video_hidden), proprio,
-                             self.force_offsets(wrench_window))
+                             self.force_inputs(wrench_window))
 
     # ----------------------------------------------------------------------------- training / use
 
@@ -151,8 +183,8 @@ class ActionDiT(nn.Module):
         `noise` [B, T, z_dim] fixes the starting point (else drawn from `generator`)."""
         c = self.config
         context_kv = self.encode_context(video_hidden)
-        offsets = self.force_offsets(wrench_window)
-        velocity = lambda z, a: self.velocity(z, a, context_kv, proprio, offsets)  # noqa: E731
+        force = self.force_inputs(wrench_window)
+        velocity = lambda z, a: self.velocity(z, a, context_kv, proprio, force)  # noqa: E731
         shape = (proprio.shape[0], c.chunk_len, c.z_dim)
         z = euler_sample(velocity, shape, steps, generator, proprio.device, proprio.dtype, noise=noise)
         wrench = z[..., c.action_dim:] if c.predict_wrench else None

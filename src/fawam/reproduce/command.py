@@ -57,6 +57,9 @@ class ReproduceCommand:
         "train and evaluate every learned row this many times, with training seeds 0..N-1 (init, batches, "
         "noise; the same demonstrations and evaluation seeds); seed k > 0 lives in <out>/seed<k>/, and the "
         "tables and claims pool the seeds and show each"))
+    force_entry_rows: bool = field(default=False, metadata=_help(
+        "also train and evaluate the FAWAM base with c_t entering as a token and as offsets + token (beyond "
+        "the paper; trained in stage 2's lockstep)"))
     workers: int = field(default=2, metadata=_help("worker processes for collection and evaluation"))
     train_processes: int = field(default=1, metadata=_help(
         "training processes: 1 trains in this process; N > 1 runs stages 0-2 and the VLAs under "

@@ -91,6 +91,11 @@ REFERENCE_ROWS = tuple((f"scripted_{m}", f"scripted:{m}", f"scripted:{m}", None)
 ABLATION_ROWS = (((False, False, False), "ge_act"), ((True, False, False), "obs_only"),
                  ((True, True, False), "fawam_base"), ((False, False, True), "res_only"),
                  ((True, True, True), "fawam"))
+# Where c_t enters the decoder (`--force-entry-rows`, beyond the paper): the FAWAM base (AdaLN
+# offsets, the paper's) against c_t as a token (TA-VLA's way) and both, without a corrector.
+FORCE_ENTRY_ROWS = (("fawam_base", "FAWAM w/o Res: c_t as AdaLN offsets (paper)", "action", "adaln"),
+                    ("fawam_base_token", "FAWAM w/o Res: c_t as a token", "action_token", "token"),
+                    ("fawam_base_both", "FAWAM w/o Res: c_t as offsets and a token", "action_both", "both"))
 EXTRA_ABLATION_ROWS = (("obs_only", "Obs (force observation only)", "obs_only", None),
                        ("res_only", "Res (GE-Act + residual-only corrector)", "ge_act", "residual_res_only"))
 
@@ -171,6 +176,11 @@ def build_plan(cmd) -> list[Step]:
     steps = [Step("collect", "collect", f"demonstrations ({cmd.mode}, {demos} per task)", ("collect",), (),
                   None, demos * len(tasks), "collect")]
     steps += _train_steps(p)
+    if getattr(cmd, "force_entry_rows", False):
+        b = budget(p, "action")
+        steps += [Step(run, "train", f"stage 2 variant: c_t enters as {entry}", ("train", "force_entry"), ("video",),
+                       TrainSpec("action", fields={"force_entry": entry, "run_name": run}),
+                       b["steps"] * b["batch_size"], "train_action") for _, _, run, entry in FORCE_ENTRY_ROWS[1:]]
     for base, label in (("action", "FAWAM base"), ("ge_act", "GE-Act base")):
         name = "interventions" if base == "action" else f"interventions_{base}"
         steps.append(Step(name, "interventions", f"operator interventions on the {label} ({n_int} nominal + "
@@ -227,6 +237,8 @@ def eval_steps(cmd, tasks: tuple) -> list[Step]:
                       replace(base, tasks=tau_tasks, tau=t)) for t in TAU_SWEEP if t != HEADLINE_TAU]
     out += [_eval(f"{r}_latency", f"{lab}, latency-aware", ("latency",), pol, cor, replace(base, latency_aware=True))
             for r, lab, pol, cor in MAIN_ROWS]
+    if getattr(cmd, "force_entry_rows", False):      # the first row is fawam_base, planned above
+        out += [_eval(r, lab, ("force_entry",), run, None, base) for r, lab, run, _ in FORCE_ENTRY_ROWS[1:]]
     return out
 
 

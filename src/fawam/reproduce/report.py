@@ -14,8 +14,8 @@ from fawam.reproduce import claims as claims_mod
 from fawam.reproduce import figures
 from fawam.reproduce.ledger import format_s
 from fawam.reproduce.paper import EXECUTION_TIME_S, TABLE3, paper_overall, paper_per_task
-from fawam.reproduce.plan import (ABLATION_ROWS, FAST_CORRECTOR_HZ, MAIN_ROWS, PAPER_CORRECTOR_HZ, REFERENCE_ROWS,
-                                  TAU_SWEEP, TAU_TASKS, budget, tau_row)
+from fawam.reproduce.plan import (ABLATION_ROWS, FAST_CORRECTOR_HZ, FORCE_ENTRY_ROWS, MAIN_ROWS, PAPER_CORRECTOR_HZ,
+                                  REFERENCE_ROWS, TAU_SWEEP, TAU_TASKS, budget, tau_row)
 from fawam.train.table import STAGE_TABLE
 from fawam.reproduce.results import cell, load_rows, mean_sd, rate_ci
 from fawam.suite import TASK_NAMES
@@ -249,6 +249,11 @@ def write_report(cmd, plan, ctx, ledger) -> Path:
         "", "## Gate threshold tau (paper Appendix figure; its values are not in the text)", "",
         _tau_table(rows, tau_tasks) if tau_tasks else "not run: no tau task (Peel Cucumber, Wipe Vase) in --tasks",
         "", "## Latency-aware against ideal inference (beyond the paper)", "", _latency_table(rows),
+        *(["", "## Where c_t enters the decoder (beyond the paper; `--force-entry-rows`)", "",
+           "The FAWAM base without a corrector, c_t from the same force encoder entering as the paper's AdaLN "
+           "offsets, as one more token the chunk attends to (TA-VLA's way), or both; TA-VLA-style for reference.",
+           "", _success_table(rows, [(n, lab) for n, lab, *_ in FORCE_ENTRY_ROWS] + [("tavla", "TA-VLA-style")],
+                              tasks, None)] if getattr(cmd, "force_entry_rows", False) else []),
         "", "## Claims", "",
         _table(["claim", "paper", "ours", "verdict"],
                [[v.claim, v.paper, v.ours.replace("|", "/"), f"**{v.verdict}**"] for v in verdicts]),

@@ -53,6 +53,9 @@ class TrainCommand:
         "Enc_f and the force offsets ('Obs' of Table 2; --no-force-obs drops them)", flag="force-obs"))
     predict_wrench: bool = field(default=True, metadata=_help(
         "predict the wrench chunk ('Pre'; --no-wrench-pred: actions only)", flag="wrench-pred"))
+    force_entry: Literal["adaln", "token", "both"] = field(default="adaln", metadata=_help(
+        "where c_t enters the decoder: adaln (the paper's AdaLN offsets), token (one more token, as "
+        "TA-VLA's F/T token) or both"))
     action_repr: Literal["delta", "absolute"] | None = field(default=None, metadata=_help(
         "action representation (default: the preset's, delta)"))
     vla_force: Literal["none", "forcevla", "tavla"] = field(default="none", metadata=_help(
@@ -95,7 +98,8 @@ def run_options(cmd: TrainCommand, overrides: dict):
     entry = stage_entry(cmd.stage or "action")
     return RunOptions(stage=entry.name, preset=cmd.preset, data=cmd.data, out=str(cmd.out_dir),
                       tasks=cmd.tasks, run_name=cmd.run_name, init=cmd.init, use_force_obs=cmd.use_force_obs,
-                      predict_wrench=cmd.predict_wrench, action_repr=cmd.action_repr, vla_force=cmd.vla_force,
+                      predict_wrench=cmd.predict_wrench, force_entry=cmd.force_entry, action_repr=cmd.action_repr,
+                      vla_force=cmd.vla_force,
                       max_episodes_per_task=cmd.max_episodes_per_task, overrides=_overrides(entry.hyper, overrides),
                       intervention_data=tuple(cmd.intervention_data), variant=cmd.variant,
                       force_encoder=cmd.force_encoder)

@@ -185,6 +185,7 @@ class RunOptions:
     init: str | None = None           # the previous stage's checkpoint (default: <out>/<prev>/final)
     use_force_obs: bool = True        # ablation "Obs"
     predict_wrench: bool = True       # ablation "Pre"
+    force_entry: str = "adaln"        # where c_t enters the decoder (ActionDiTConfig.force_entry)
     action_repr: str | None = None    # override WindowConfig.action_repr
     vla_force: str = "none"           # the VLA baseline's variant (fawam.models.vla.FORCE_VARIANTS)
     max_episodes_per_task: int | None = None
@@ -210,7 +211,7 @@ def resolve(opts: RunOptions):
     if opts.action_repr:
         windows = dataclasses.replace(windows, action_repr=opts.action_repr)
     preset.action = dataclasses.replace(preset.action, use_force_obs=opts.use_force_obs,
-                                        predict_wrench=opts.predict_wrench)
+                                        predict_wrench=opts.predict_wrench, force_entry=opts.force_entry)
     check_compatible(preset, windows)
     tp: TrainPreset = get_preset(TRAIN_PRESETS, opts.preset)
     cfg = dataclasses.replace(tp.stage(opts.stage), **opts.overrides)
