@@ -191,6 +191,17 @@ def test_the_cosine_schedule_decays_to_zero_at_the_last_step_and_fixes_the_steps
         Trainer(build_stage(longer), longer.run_dir, progress=False)
 
 
+def test_a_run_written_before_a_config_field_existed_compares_equal_only_at_its_default():
+    from fawam.policies.checkpoint import config_differences
+
+    old = {"model": {"action": {"hidden_dim": 96}}, "train": {"lr": 1e-4}}
+    now = {"model": {"action": {"hidden_dim": 96, "force_entry": "adaln"}}, "train": {"lr": 1e-4, "schedule": "constant"}}
+    assert config_differences(old, now) == []
+    now["model"]["action"]["force_entry"] = "token"
+    assert config_differences(old, now) == ["model.action.force_entry: checkpoint 'adaln', expected 'token'"]
+    assert config_differences({"a": 1}, {"a": 1, "b": 2}) == ["b: checkpoint '<absent>', expected 2"]
+
+
 def test_a_later_stage_refuses_an_earlier_checkpoint_of_another_model_config(tiny_run, tmp_path):
     tmp, _ = tiny_run
     foreign = tmp_path / "ae_other"

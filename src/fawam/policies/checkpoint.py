@@ -121,16 +121,22 @@ def _flatten(d, prefix=""):
     return out
 
 
+# Config fields added (with these defaults) after runs and checkpoints were written: one written
+# before reads as the default, so it resumes and loads as it did (its weights mean what they meant).
+ADDED_WITH_DEFAULT = {"train.schedule": "constant", "model.action.force_entry": "adaln"}
+
+
 def config_differences(saved: dict, expected: dict, ignore=(), names=("checkpoint", "expected")) -> list[str]:
     """'field: checkpoint X, expected Y' for every differing leaf of two nested dicts (`names`
-    replaces the two labels)."""
+    replaces the two labels); a field of ADDED_WITH_DEFAULT absent from one reads as its default."""
     a, b = _flatten(saved), _flatten(expected)
     out = []
     for k in sorted(set(a) | set(b)):
         if any(k == i or k.startswith(i + ".") for i in ignore):
             continue
-        if a.get(k, "<absent>") != b.get(k, "<absent>"):
-            out.append(f"{k}: {names[0]} {a.get(k, '<absent>')!r}, {names[1]} {b.get(k, '<absent>')!r}")
+        va, vb = (d.get(k, ADDED_WITH_DEFAULT.get(k, "<absent>")) for d in (a, b))
+        if va != vb:
+            out.append(f"{k}: {names[0]} {va!r}, {names[1]} {vb!r}")
     return out
 
 
