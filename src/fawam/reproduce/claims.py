@@ -20,7 +20,8 @@ Training seeds (`--train-seeds N`). A learned row's rate pools its N trainings' 
 pooled interval counts episodes, not trainings: it does not see how much a retrain moves a row.
 So with two or more seeds on both sides, a success claim HOLDS (or DOES NOT HOLD) only if the
 interval rule says so on the pooled rates *and* A's rate is above (below) B's in every training
-seed, seed k against seed k; otherwise it is WITHIN NOISE. Each seed's rates are shown.
+seed, seed k against seed k; otherwise it is WITHIN NOISE. Each seed's rates are shown. The tau
+and time claims read the pooled rows.
 """
 
 from __future__ import annotations
