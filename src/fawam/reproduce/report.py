@@ -60,7 +60,7 @@ def _paper_cells(name: str, tasks) -> tuple[list[str], str]:
 
 
 def seed_spread(row) -> str:
-    """' (seeds 0, 1, 2: 72/80, 62/80, 70/80; spread 12.5 points)' for a row of several training
+    """'; seeds 0, 1, 2: 72/80, 62/80, 70/80, spread 12.5 points' for a row of several training
     seeds; '' for one."""
     if len(row.by_seed) < 2:
         return ""
@@ -169,10 +169,11 @@ def _provenance_table(rows) -> str:
             return m if isinstance(m, str) else ", ".join(f"{k} {v}" for k, v in sorted((m or {}).items())) or "-"
 
         per_seed = r.checkpoint_ids if r.by_seed else {"": r.checkpoint_ids}   # merge_seeds: "seed k" -> ids
-        pol = "; ".join(f"{s}: {modules(i or {}, 'policy')}" if s else modules(i or {}, "policy")
-                        for s, i in per_seed.items())
-        cor = "; ".join(f"{s}: {modules(i or {}, 'corrector')}" if s else modules(i or {}, "corrector")
-                        for s, i in per_seed.items())
+
+        def across_seeds(key: str) -> str:
+            return "; ".join((f"{s}: " if s else "") + modules(i or {}, key) for s, i in per_seed.items())
+
+        pol, cor = across_seeds("policy"), across_seeds("corrector")
         seeds = r.seeds or {}
         body.append([r.name, r.config_id or "-", pol, cor, ", ".join(r.git_commits),
                      f"{seeds.get('first')} + 0..{r.trials - 1}"])
