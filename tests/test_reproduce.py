@@ -79,6 +79,17 @@ def test_the_plan_maps_every_row_to_its_command():
         {"scripted:privileged", "scripted:noisy", "scripted:noisy_force"}
 
 
+def test_the_world_model_rows_are_measured_before_the_vla_baselines_train():
+    _, plan = _plan(train_seeds=2, force_entry_rows=True)
+    names = list(plan)
+    assert all(names.index(n) < names.index(s.name) for s in plan.values() for n in s.needs)
+    for k in ("", "_seed1"):
+        first_vla = names.index(f"vla_none{k}")
+        assert names.index(f"eval_fawam{k}") < first_vla and names.index(f"eval_res_only{k}") < first_vla
+        assert names.index(f"eval_fawam_base_both{k}") < first_vla < names.index(f"eval_pi05{k}")
+    assert names.index("eval_tavla_latency") < names.index("ae_seed1")      # seed 0 whole, first
+
+
 def test_train_seeds_repeat_every_learned_step_under_its_own_root_and_seed():
     cmd, plan = _plan(train_seeds=3, out="/r")
     ctx = Context(cmd, (TASK,))

@@ -203,10 +203,20 @@ def build_plan(cmd) -> list[Step]:
     steps.append(Step("trace", "trace", f"drawn rollout: FAWAM on perturbed {trace_task}", ("trace",),
                       ("action", "residual"), EvalSpec("action", "residual", (trace_task,), 1, perturbation=True),
                       1, "trace"))
-    first = list(steps)              # seed 0's whole run first (its report complete), then each other seed's
+    first = world_model_first(steps)  # seed 0's whole run first (its report complete), then each other seed's
+    steps = list(first)
     for seed in range(1, getattr(cmd, "train_seeds", 1)):
         steps += seed_copies(first, seed)
     return steps
+
+
+def world_model_first(steps: list[Step]) -> list[Step]:
+    """`steps` with the VLA baselines' trainings, and every step that reads them, moved behind the
+    rest: the world-model rows (FAWAM, its ablations, GE-Act, the correctors) are measured as soon as
+    stage 2 has trained, about three VLA trainings sooner, and a run stopped in between keeps them."""
+    late = {s.name for s in steps if s.kind == "train" and s.spec.stage == "vla"}
+    late |= set().union(*(dependants(steps, n) for n in late))
+    return [s for s in steps if s.name not in late] + [s for s in steps if s.name in late]
 
 
 def _eval(name, label, groups, policy, corrector, spec: EvalSpec) -> Step:
