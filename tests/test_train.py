@@ -283,6 +283,64 @@ def test_a_killed_run_resumes_from_its_saved_step_on_the_uninterrupted_curve(tin
     np.testing.assert_allclose([float(r["loss"]) for r in a], [float(r["loss"]) for r in b], rtol=1e-6)
 
 
+def _checkpointed_step(run_dir) -> int:
+    latest = run_dir / "checkpoints" / "latest"
+    return json.loads((latest.parent / latest.read_text().strip() / "training_state" /
+                       "trainer_state.json").read_text())["step"]
+
+
+def test_sigterm_stops_a_run_after_the_step_under_way_with_that_steps_checkpoint(tiny_run, tmp_path):
+    tmp, _ = tiny_run
+    common = ["--stage", "video", "--init", str(tmp / "run" / "ae" / "final"), "--out", str(tmp_path),
+              "--run-name", "termed", "--log-every", "1", "--ckpt-every", "100000", "--eval-every", "0"]
+    proc = subprocess.Popen(_cli(tmp, *common, "--steps", "100000"), env=ENV, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    metrics, t0 = tmp_path / "termed" / "metrics.csv", time.time()
+    while not (metrics.exists() and len(rows(metrics)) >= 3):        # no periodic checkpoint yet
+        assert proc.poll() is None, proc.stderr.read()
+        assert time.time() - t0 < 120, "three steps took over 2 minutes"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "stopped by SIGTERM" in err and "the same command resumes" in err, err
+    saved = _checkpointed_step(tmp_path / "termed")
+    assert saved == int(rows(metrics)[-1]["step"]) >= 3 and not (tmp_path / "termed" / "final").exists()
+    resumed = subprocess.run(_cli(tmp, *common, "--steps", str(saved + 2)), env=ENV, capture_output=True,
+                             text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads(resumed.stdout)["resumed_from"] == saved
+    assert [int(r["step"]) for r in rows(metrics)] == list(range(1, saved + 3))
+
+
+def test_sigterm_in_a_lockstep_checkpoints_every_run_and_the_resumed_runs_are_bit_for_bit(tiny_run, tmp_path,
+                                                                                        monkeypatch):
+    from fawam.train.trainer import TrainingStopped, run_stages_together
+
+    tmp, _ = tiny_run
+    pair = [dataclasses.replace(opts(tmp, "action", run_name=n, overrides={"ckpt_every": 100}), out=str(tmp_path),
+                                init=str(tmp / "run" / "video" / "final")) for n in ("a", "b")]
+    stages = [build_stage(o) for o in pair]
+    data, collate, calls = stages[0].train_data, stages[0].train_data.collate, []
+
+    def collate_then_sigterm(idx):                   # the signal arrives during run a's second step
+        calls.append(idx)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return collate(idx)
+
+    monkeypatch.setattr(data, "collate", collate_then_sigterm)
+    with pytest.raises(TrainingStopped, match="stopped by SIGTERM"):
+        run_stages_together(stages, [o.run_dir for o in pair], progress=False)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL           # the handler is put back
+    assert [_checkpointed_step(o.run_dir) for o in pair] == [2, 2]     # b finished the round too
+    res = run_stages_together([build_stage(o) for o in pair], [o.run_dir for o in pair], progress=False)
+    assert [r["resumed_from"] for r in res] == [2, 2]
+    ref = _weights(tmp / "run" / "action")
+    for o in pair:
+        w = _weights(o.run_dir)
+        assert w.keys() == ref.keys() and all(torch.equal(w[k], ref[k]) for k in w), o.run_name
+
+
 def test_two_gloo_processes_give_the_one_process_loss_curve_on_the_same_global_batch(tiny_run, tmp_path):
     tmp, _ = tiny_run
     # Stage 2: its masked loss is where a naive pooled mean would make the split matter.

@@ -282,3 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"fawam {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:
+        if not hasattr(e, "exit_status"):      # Ctrl-C: Python's own traceback and status
+            raise
+        print(f"fawam {args.command}: {e}", file=sys.stderr)    # a training stopped by SIGTERM
+        return e.exit_status

@@ -182,9 +182,9 @@ def run(cmd: ReproduceCommand) -> int:
         if not cmd.report_only:
             ledger.data.update(preset=cmd.preset, mode=cmd.mode, tasks=list(ctx.tasks), started_at=now_iso())
             outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger)
-    except KeyboardInterrupt:
-        print("fawam reproduce: interrupted; the same command resumes", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:          # Ctrl-C, or SIGTERM in a training (TrainingStopped)
+        print(f"fawam reproduce: {e or 'interrupted; the same command resumes'}", file=sys.stderr)
+        return getattr(e, "exit_status", 130)
     finally:                   # the report shows what has finished, also after a failure or Ctrl-C
         path = write_report(cmd, plan, ctx, ledger)
         print(f"{path}", flush=True)

@@ -32,7 +32,10 @@ function of (seed, step), the resumed curve is the uninterrupted one. A run dire
 another configuration is refused (only the stage's `resumable` fields may change: steps and
 intervals). run.json and every config.json carry the git commit the run was made from.
 Checkpoints are written to a temporary directory and renamed, so a kill never leaves a half
-checkpoint behind. A checkpoint damaged later (a truncated or edited file) is not resumed from:
+checkpoint behind. SIGTERM (a scheduler's preemption or time limit, `kill`) stops a run after the
+step under way with a checkpoint of that step (every run of a lockstep; every process of a DDP
+run at the same step) and raises TrainingStopped, so it loses no step; SIGKILL loses the steps
+since the last periodic checkpoint. A checkpoint damaged later (a truncated or edited file) is not resumed from:
 every part a resume reads is checked first (weights against their recorded ids, the training
 state readable, its step the directory's), and the run resumes from the newest intact checkpoint
 with a warning naming the damaged ones; with none intact it stops with an error naming the run.
@@ -46,7 +49,9 @@ import csv
 import json
 import math
 import shutil
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -65,6 +70,53 @@ from fawam.train.stages import Stage
 from fawam.train.table import STAGE_TABLE
 
 GIT_KEYS = ("git_commit", "git_dirty")
+
+
+# ---- SIGTERM: stop after the step under way, with its checkpoint ------------------------------
+
+class TrainingStopped(KeyboardInterrupt):
+    """A training stopped by SIGTERM; every run it held has a checkpoint of its last step, and the
+    same command resumes it. An interrupt, like Ctrl-C: no caller counts it as a failed run."""
+
+    exit_status = 128 + signal.SIGTERM     # a command's exit status, as a shell gives a killed one
+
+
+class StopOnSigterm:
+    """While a training loop runs (in the main thread), SIGTERM only raises a flag the loop reads
+    between steps; the previous handler comes back afterwards."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._on_signal)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+    def _on_signal(self, signum, frame):
+        self.signum = signum
+
+    def asked(self, acc) -> bool:
+        """Whether any process got the signal (a collective under several processes, so that all
+        stop at the same step and their checkpoint's barrier meets)."""
+        if acc.num_processes == 1:
+            return self.signum is not None
+        flag = torch.tensor([float(self.signum is not None)], device=acc.device)
+        return bool(acc.reduce(flag, "sum").item() > 0)
+
+
+def stop_here(trainers: list, stop: StopOnSigterm) -> None:
+    """Checkpoint every trainer at the step it has reached (unless just written) and raise."""
+    for t in trainers:
+        if t.step != t.saved_step:
+            t.save_checkpoint()
+    steps = ", ".join(f"{t.run_dir} at step {t.step}" for t in trainers)
+    raise TrainingStopped(f"stopped by SIGTERM; checkpointed {steps}; the same command resumes")
 
 
 # ---- optimiser (nanoGPT's configure_optimizers: decay matrices, not biases / norms / gains) --------
@@ -133,6 +185,7 @@ class Trainer:
             acc.state.deepspeed_plugin.deepspeed_config["train_micro_batch_size_per_gpu"] = self.local_batch
         self.batches = stage.batches or GlobalBatches(len(stage.train_data), cfg.batch_size, cfg.seed)
         self.step = 0
+        self.saved_step: int | None = None    # the step of the newest checkpoint this run has on disk
 
         model = stage.train_module
         opt = configure_optimizer(stage.trainable, cfg)
@@ -201,7 +254,7 @@ class Trainer:
             self.opt.load_state_dict(state["optimizer"])
             self.sched.load_state_dict(state["scheduler"])
         set_rng_state(state["rng"])
-        self.step = state["step"]
+        self.step = self.saved_step = state["step"]
         if self.step > self.cfg.steps:
             raise ValueError(f"checkpoint {path} is at step {self.step}, beyond the configured {self.cfg.steps} steps")
 
@@ -233,6 +286,7 @@ class Trainer:
             for p in old:
                 shutil.rmtree(p, ignore_errors=True)
         self.acc.wait_for_everyone()
+        self.saved_step = self.step
         return path
 
     def save_final(self) -> Path:
@@ -297,11 +351,14 @@ class Trainer:
     def fit(self) -> dict:
         """Train to `cfg.steps`; the result dict (final checkpoint, times, held-out metrics)."""
         loop = self.steps()
-        while True:
-            try:
-                next(loop)
-            except StopIteration as end:
-                return end.value
+        with StopOnSigterm() as stop:
+            while True:
+                try:
+                    next(loop)
+                except StopIteration as end:
+                    return end.value
+                if stop.asked(self.acc):
+                    stop_here([self], stop)
 
     def steps(self):
         """The training loop as a generator: one optimiser step (with its logging and checkpoint)
@@ -399,16 +456,19 @@ def fit_together(trainers: list[Trainer]) -> list[dict]:
     loops = [t.steps() for t in trainers]
     results: list[dict | None] = [None] * len(trainers)
     active = set(range(len(trainers)))
-    while active:
-        low = min(trainers[i].step for i in active)
-        for i in sorted(active):
-            if trainers[i].step != low:
-                continue
-            try:
-                next(loops[i])
-            except StopIteration as end:
-                results[i] = end.value
-                active.discard(i)
+    with StopOnSigterm() as stop:
+        while active:
+            low = min(trainers[i].step for i in active)
+            for i in sorted(active):
+                if trainers[i].step != low:
+                    continue
+                try:
+                    next(loops[i])
+                except StopIteration as end:
+                    results[i] = end.value
+                    active.discard(i)
+            if active and stop.asked(trainers[0].acc):
+                stop_here([trainers[i] for i in sorted(active)], stop)
     return results
 
 
