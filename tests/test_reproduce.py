@@ -268,7 +268,8 @@ def test_a_failed_step_blocks_its_dependants_and_not_the_others(tmp_path, monkey
         if step.name == "interventions":
             raise RuntimeError("the operator could not run")
         state[step.name] = True
-        return {}
+        # resumed trainings: the processes before this one trained 600 s (a VLA), 90 s (the group)
+        return {"train_seconds_before": {"vla_none": 600.0, "action": 90.0}.get(step.name, 0.0)}
 
     monkeypatch.setattr(steps, "done", lambda step, ctx: state.get(step.name, False))
     monkeypatch.setattr(steps, "execute", execute)
@@ -285,6 +286,8 @@ def test_a_failed_step_blocks_its_dependants_and_not_the_others(tmp_path, monkey
     assert saved["interventions"]["error"] == "RuntimeError: the operator could not run"
     assert saved["residual"]["needs"] == ["interventions"] and saved["action"]["wall_s"] >= 0
     assert saved["ge_act"]["wall_s"] == saved["action"]["wall_s"] and "group_wall_s" in saved["ge_act"]["detail"]
+    assert saved["vla_none"]["wall_s"] >= 600 and saved["action"]["wall_s"] >= 30     # 90 s shared by three
+    assert saved["vla_forcevla"]["wall_s"] < 30
 
 
 # ---- end to end on the tiny preset -------------------------------------------------------------

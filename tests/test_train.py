@@ -305,16 +305,28 @@ def test_sigterm_stops_a_run_after_the_step_under_way_with_that_steps_checkpoint
     assert proc.returncode == 143 and "stopped by SIGTERM" in err and "the same command resumes" in err, err
     saved = _checkpointed_step(tmp_path / "termed")
     assert saved == int(rows(metrics)[-1]["step"]) >= 3 and not (tmp_path / "termed" / "final").exists()
+    trained = float(rows(metrics)[-1]["elapsed_s"])
     resumed = subprocess.run(_cli(tmp, *common, "--steps", str(saved + 2)), env=ENV, capture_output=True,
                              text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    assert json.loads(resumed.stdout)["resumed_from"] == saved
+    info = json.loads(resumed.stdout)
+    assert info["resumed_from"] == saved and info["train_seconds_before"] == round(trained, 1)
     assert [int(r["step"]) for r in rows(metrics)] == list(range(1, saved + 3))
+
+
+def test_the_training_time_of_a_resumed_run_sums_each_process_up_to_its_last_kept_row():
+    from fawam.train.resume import trained_seconds
+
+    # process 1 logged to 30 s (its later rows truncated on resume), process 2 to 12.5 s, process 3 to 4 s
+    elapsed = ["10.0", "20.0", "30.0", "2.5", "12.5", "", "1.0", "4.0"]
+    assert trained_seconds([{"step": str(i), "elapsed_s": e} for i, e in enumerate(elapsed)]) == 46.5
+    assert trained_seconds([]) == 0.0
 
 
 def test_sigterm_in_a_lockstep_checkpoints_every_run_and_the_resumed_runs_are_bit_for_bit(tiny_run, tmp_path,
                                                                                         monkeypatch):
-    from fawam.train.trainer import TrainingStopped, run_stages_together
+    from fawam.train.resume import TrainingStopped
+    from fawam.train.trainer import run_stages_together
 
     tmp, _ = tiny_run
     pair = [dataclasses.replace(opts(tmp, "action", run_name=n, overrides={"ckpt_every": 100}), out=str(tmp_path),

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from fawam.demo import DemoCommand
-from fawam.suite import TASK_NAMES
 
 # ---- options from dataclasses ----------------------------------------------------------------------
 

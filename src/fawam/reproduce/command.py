@@ -152,7 +152,8 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 finished[step.name] = False
                 progress.end(step, "FAILED", wall, error)
                 continue
-            wall = time.perf_counter() - t0
+            # a training resumed from an earlier process counts that process's training time too
+            wall = time.perf_counter() - t0 + (detail.get("train_seconds_before") or 0.0)
             share = wall / (len(partners) + 1)
             for p, d in zip(partners, details[1:] if partners else ()):
                 finished.pop(p.name, None)

@@ -7,7 +7,10 @@ The ledger records, it does not decide: a step is skipped because its artifact i
     {"status": "done" | "failed" | "blocked", "wall_s": 812.4, "units": 288000, "rate_key": "train_action",
      "finished_at": "2026-...Z", "detail": {...}, "error": "...", "needs": [...]}
 
-A rerun that finds a step complete keeps its entry (and its wall time) and adds `checked_at`.
+A rerun that finds a step complete keeps its entry (and its wall time) and adds `checked_at`. A
+training resumed across processes (a stop, a kill) counts the training time of the earlier ones as
+its metrics.csv records it (`detail.train_seconds_before`, fawam.train.trainer.trained_seconds), so
+its wall time is the run's, not its last process's; their start-up time is not counted.
 """
 
 from __future__ import annotations

@@ -134,6 +134,9 @@ def _interventions(step: Step, ctx: Context) -> dict:
 
 # ---- training ------------------------------------------------------------------------------------
 
+TRAIN_DETAIL = ("step", "train_seconds", "train_seconds_before", "val_loss", "epochs")  # a training's ledger detail
+
+
 def train_command(step: Step, ctx: Context):
     from fawam.train.command import TrainCommand
 
@@ -213,7 +216,7 @@ def _train(step: Step, ctx: Context) -> dict:
     from fawam.train.command import run
 
     result = run(cmd, train_overrides(step, ctx))
-    return {k: result.get(k) for k in ("step", "train_seconds", "val_loss", "epochs") if k in result}
+    return {k: result.get(k) for k in TRAIN_DETAIL if k in result}
 
 
 def lockstep_partners(step: Step, pending: list[Step], ctx: Context) -> list[Step]:
@@ -232,7 +235,7 @@ def train_together(steps: list[Step], ctx: Context) -> list[dict]:
 
     results = run_together([train_command(s, ctx) for s in steps], [train_overrides(s, ctx) for s in steps])
     names = [s.name for s in steps]
-    return [{**{k: r.get(k) for k in ("step", "train_seconds", "val_loss") if k in r},
+    return [{**{k: r.get(k) for k in TRAIN_DETAIL if k in r},
              "trained_together": names, "feature_memo": r.get("feature_memo")} for r in results]
 
 

@@ -10,7 +10,8 @@
     residual.py   stage 3: the residual corrector on intervention episodes
     vla.py        the VLA baselines (pi0.5-, ForceVLA-, TA-VLA-style) on stage 0's latents
     trainer.py    the loop: accelerate, checkpoints, resume, progress bar, metrics.csv
-    resume.py     what a resume reads: the step checkpoints, checked, and their RNG state
+    resume.py     what a resume reads: the step checkpoints, checked, their RNG state, the time
+                  trained before; SIGTERM's stop with a checkpoint of the step under way
     evaluate.py   held-out metrics of a trained run (world model vs copy-last, action/wrench MSE)
     command.py    `fawam train ...`: its options (fields of TrainCommand), run by the stage table
 

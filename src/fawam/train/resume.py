@@ -1,10 +1,14 @@
 """What resuming a training run reads (fawam.train.trainer): its step checkpoints, newest first, each
-checked in every part before it is resumed from, and the RNG state saved in them."""
+checked in every part before it is resumed from, and the RNG state saved in them; the training
+time its metrics.csv records across processes; and SIGTERM, which stops a run with a checkpoint of
+the step under way so that the resume loses nothing."""
 
 from __future__ import annotations
 
 import json
 import random
+import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -61,3 +65,66 @@ def read_resume_state(path: Path, deepspeed: bool = False) -> dict:
         return state
     except Exception as e:  # noqa: BLE001 - any failure to read a part means a damaged checkpoint
         raise CheckpointDamagedError(f"checkpoint {path} is damaged ({type(e).__name__}: {e})") from e
+
+
+def trained_seconds(rows: list[dict]) -> float:
+    """The training time metrics.csv's rows record across the processes that wrote them: each
+    process's elapsed_s counts from its own start, so a drop marks a resume, and the seconds are the
+    sum of each process's last kept row (steps a killed process made after its last checkpoint
+    were truncated away with their rows and are not counted)."""
+    total, last = 0.0, None
+    for r in rows:
+        if not r.get("elapsed_s"):
+            continue
+        t = float(r["elapsed_s"])
+        if last is not None and t < last:
+            total += last
+        last = t
+    return total + (last or 0.0)
+
+
+# ---- SIGTERM: stop after the step under way, with its checkpoint ------------------------------
+
+class TrainingStopped(KeyboardInterrupt):
+    """A training stopped by SIGTERM; every run it held has a checkpoint of its last step, and the
+    same command resumes it. An interrupt, like Ctrl-C: no caller counts it as a failed run."""
+
+    exit_status = 128 + signal.SIGTERM     # a command's exit status, as a shell gives a killed one
+
+
+class StopOnSigterm:
+    """While a training loop runs (in the main thread), SIGTERM only raises a flag the loop reads
+    between steps; the previous handler comes back afterwards."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGTERM, self._on_signal)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+
+    def _on_signal(self, signum, frame):
+        self.signum = signum
+
+    def asked(self, acc) -> bool:
+        """Whether any process got the signal (a collective under several processes, so that all
+        stop at the same step and their checkpoint's barrier meets)."""
+        if acc.num_processes == 1:
+            return self.signum is not None
+        flag = torch.tensor([float(self.signum is not None)], device=acc.device)
+        return bool(acc.reduce(flag, "sum").item() > 0)
+
+
+def stop_here(trainers: list) -> None:
+    """Checkpoint every trainer at the step it has reached (unless just written) and raise."""
+    for t in trainers:
+        if t.step != t.saved_step:
+            t.save_checkpoint()
+    steps = ", ".join(f"{t.run_dir} at step {t.step}" for t in trainers)
+    raise TrainingStopped(f"stopped by SIGTERM; checkpointed {steps}; the same command resumes")

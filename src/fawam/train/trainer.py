@@ -49,9 +49,7 @@ import csv
 import json
 import math
 import shutil
-import signal
 import sys
-import threading
 import time
 import warnings
 from pathlib import Path
@@ -64,59 +62,12 @@ from fawam.files import write_text_atomic
 from fawam.policies.checkpoint import (CheckpointDamagedError, CheckpointMismatchError, config_differences,
                                        load_modules, read_config, save_pretrained)
 from fawam.train.data import GlobalBatches, sample_seeds
-from fawam.train.resume import (STATE_DIR, CheckpointDamagedWarning, checkpoint_dirs, read_resume_state,
-                                rng_state, set_rng_state)
+from fawam.train.resume import (STATE_DIR, CheckpointDamagedWarning, StopOnSigterm, checkpoint_dirs,
+                                read_resume_state, rng_state, set_rng_state, stop_here, trained_seconds)
 from fawam.train.stages import Stage
 from fawam.train.table import STAGE_TABLE
 
 GIT_KEYS = ("git_commit", "git_dirty")
-
-
-# ---- SIGTERM: stop after the step under way, with its checkpoint ------------------------------
-
-class TrainingStopped(KeyboardInterrupt):
-    """A training stopped by SIGTERM; every run it held has a checkpoint of its last step, and the
-    same command resumes it. An interrupt, like Ctrl-C: no caller counts it as a failed run."""
-
-    exit_status = 128 + signal.SIGTERM     # a command's exit status, as a shell gives a killed one
-
-
-class StopOnSigterm:
-    """While a training loop runs (in the main thread), SIGTERM only raises a flag the loop reads
-    between steps; the previous handler comes back afterwards."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old = None
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGTERM, self._on_signal)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGTERM, self._old)
-
-    def _on_signal(self, signum, frame):
-        self.signum = signum
-
-    def asked(self, acc) -> bool:
-        """Whether any process got the signal (a collective under several processes, so that all
-        stop at the same step and their checkpoint's barrier meets)."""
-        if acc.num_processes == 1:
-            return self.signum is not None
-        flag = torch.tensor([float(self.signum is not None)], device=acc.device)
-        return bool(acc.reduce(flag, "sum").item() > 0)
-
-
-def stop_here(trainers: list, stop: StopOnSigterm) -> None:
-    """Checkpoint every trainer at the step it has reached (unless just written) and raise."""
-    for t in trainers:
-        if t.step != t.saved_step:
-            t.save_checkpoint()
-    steps = ", ".join(f"{t.run_dir} at step {t.step}" for t in trainers)
-    raise TrainingStopped(f"stopped by SIGTERM; checkpointed {steps}; the same command resumes")
 
 
 # ---- optimiser (nanoGPT's configure_optimizers: decay matrices, not biases / norms / gains) --------
@@ -186,6 +137,7 @@ class Trainer:
         self.batches = stage.batches or GlobalBatches(len(stage.train_data), cfg.batch_size, cfg.seed)
         self.step = 0
         self.saved_step: int | None = None    # the step of the newest checkpoint this run has on disk
+        self.seconds_before = 0.0              # training time of the processes this run resumes (metrics.csv)
 
         model = stage.train_module
         opt = configure_optimizer(stage.trainable, cfg)
@@ -308,6 +260,7 @@ class Trainer:
         if path.is_file():
             with open(path, newline="") as f:
                 rows = [r for r in csv.DictReader(f) if r.get("step") and int(r["step"]) <= self.step]
+        self.seconds_before = trained_seconds(rows)
         f = open(path, "w", newline="")
         writer = csv.DictWriter(f, fieldnames=self._columns())
         writer.writeheader()
@@ -358,7 +311,7 @@ class Trainer:
                 except StopIteration as end:
                     return end.value
                 if stop.asked(self.acc):
-                    stop_here([self], stop)
+                    stop_here([self])
 
     def steps(self):
         """The training loop as a generator: one optimiser step (with its logging and checkpoint)
@@ -433,6 +386,7 @@ class Trainer:
                   "resumed_from": start_step if self._resume_path else None,
                   "damaged_checkpoints": self.damaged_checkpoints,
                   "final": str(final), "train_seconds": round(time.perf_counter() - t_start, 1),
+                  "train_seconds_before": round(self.seconds_before, 1),
                   "val_loss": None, **val, "last": last, **stage.info}
         if stage.finish is not None:
             result.update(stage.finish(self.acc.unwrap_model(self.model).model, acc.process_index,
@@ -468,7 +422,7 @@ def fit_together(trainers: list[Trainer]) -> list[dict]:
                     results[i] = end.value
                     active.discard(i)
             if active and stop.asked(trainers[0].acc):
-                stop_here([trainers[i] for i in sorted(active)], stop)
+                stop_here([trainers[i] for i in sorted(active)])
     return results
 
 
