@@ -35,10 +35,11 @@ Checkpoints are written to a temporary directory and renamed, so a kill never le
 checkpoint behind. SIGTERM (a scheduler's preemption or time limit, `kill`) stops a run after the
 step under way with a checkpoint of that step (every run of a lockstep; every process of a DDP
 run at the same step) and raises TrainingStopped, so it loses no step; SIGKILL loses the steps
-since the last periodic checkpoint. A checkpoint damaged later (a truncated or edited file) is not resumed from:
-every part a resume reads is checked first (weights against their recorded ids, the training
-state readable, its step the directory's), and the run resumes from the newest intact checkpoint
-with a warning naming the damaged ones; with none intact it stops with an error naming the run.
+since the last periodic checkpoint. A checkpoint damaged later (a truncated or edited file) is not
+resumed from: every part a resume reads is checked first (weights against their recorded ids, the
+training state readable, its step the directory's), and the run resumes from the newest intact
+checkpoint with a warning naming the damaged ones; with none intact it stops with an error naming
+the run.
 Under DeepSpeed the optimiser state is sharded; it is saved with accelerate's save_state under
 training_state/accelerate/ instead.
 """
