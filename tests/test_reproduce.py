@@ -352,6 +352,26 @@ def test_a_step_rerun_on_finished_work_keeps_the_time_of_the_work(tmp_path):
     assert ledger.stages["video"]["wall_s"] is None and "not run by this ledger" in ledger.stages["video"]["detail"]["note"]
 
 
+def test_the_stage_table_shows_a_step_blocked_earlier_whose_needs_have_finished_as_pending(tmp_path):
+    from fawam.reproduce.report import _stages_table
+
+    _, plan = _plan(out=str(tmp_path / "r"), tasks=(TASK,))
+    ledger = Ledger(tmp_path / "stages.json")
+    ledger.record("vla_none", status="blocked", needs=["ae"], wall_s=None)      # the first invocation
+    ledger.record("eval_pi05", status="blocked", needs=["vla_none"], wall_s=None)
+
+    def table():
+        lines = _stages_table(list(plan.values()), ledger).splitlines()
+        return {line.split(" | ")[0].strip("| "): line for line in lines}
+
+    rows = table()
+    assert "| blocked |" in rows["vla_none"] and "needs ae" in rows["vla_none"]
+    ledger.done("ae", plan["ae"], 5.0, {})                              # ae finished in a later one
+    rows = table()
+    assert "| pending |" in rows["vla_none"] and "was blocked on ae" in rows["vla_none"]
+    assert "| blocked |" in rows["eval_pi05"]                           # vla_none has not finished
+
+
 def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrains_nothing(
         tmp_path, tiny_chunks_of_one_second, capsys):
     out = tmp_path / "r"

@@ -151,9 +151,13 @@ def _stages_table(plan, ledger) -> str:
             body.append([s.name, "not run", "-", "-", ""])
             continue
         wall = "-" if e.get("wall_s") is None else f"{e['wall_s']:.1f}"
+        status = e["status"]
         note = e.get("error") or (f"needs {', '.join(e['needs'])}" if e.get("needs") else "") or \
             (e.get("detail") or {}).get("note", "")
-        body.append([s.name, e["status"], wall, e.get("finished_at", "-"), note.replace("|", "/")[:160]])
+        if status == "blocked" and all(ledger.stages.get(n, {}).get("status") == "done" for n in e.get("needs", ())):
+            # blocked in an earlier invocation; a report written while the run goes on says so
+            status, note = "pending", f"was blocked on {', '.join(e['needs'])}, which finished since"
+        body.append([s.name, status, wall, e.get("finished_at", "-"), note.replace("|", "/")[:160]])
     total = sum(e.get("wall_s") or 0 for e in ledger.stages.values())
     return _table(["step", "status", "wall (s)", "finished", "note"], body) + \
         f"\n\nTotal wall time: {total:.0f} s ({format_s(total)})."
