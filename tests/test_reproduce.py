@@ -423,6 +423,11 @@ def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     assert "| eval_fawam | not run |" in report and "| eval_scripted_privileged | done |" in report
     claims_table = report.split("## Claims")[1].split("Rule")[0]
     assert claims_table.count("**not run**") == 7
+    results = json.loads((out / "results.json").read_text())           # the same rows as data
+    done = results["rows"]["scripted_privileged"]
+    assert done["ran"] and done["overall"]["episodes"] == 1 and set(done["per_task"]) == {TASK}
+    assert not results["rows"]["fawam"]["ran"] and results["rows"]["fawam"]["note"].startswith("not run")
+    assert [c["verdict"] for c in results["claims"]] == ["not run"] * 7 and results["command"]["preset"] == "tiny"
     # an eval_info.json of another config (say, older checkpoints) is no row of this run
     info_path = out / "eval" / "scripted_privileged" / "eval_info.json"
     info_path.write_text(json.dumps({**json.loads(info_path.read_text()), "config_id": "0123456789abcdef"}))

@@ -10,5 +10,5 @@ commands, and the report beside the paper's numbers.
     results.py   eval_info.json -> rows (rates, Wilson intervals, times, failures, provenance)
     claims.py    the paper's claims checked by a written rule
     figures.py   the PNGs
-    report.py    report.md
+    report.py    report.md, and results.json (the same rows and verdicts as data)
 """

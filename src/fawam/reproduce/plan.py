@@ -110,7 +110,7 @@ def paths(out: str | Path, mode: str) -> dict[str, Path]:
     out = Path(out)
     return {"out": out, "demos": out / "data" / f"demos_{mode}", "runs": out / "runs", "eval": out / "eval",
             "trace": out / "trace", "figures": out / "figures", "ledger": out / "stages.json",
-            "report": out / "report.md"}
+            "report": out / "report.md", "results": out / "results.json"}
 
 
 def seed_root(out: str | Path, seed: int = 0) -> Path:

@@ -2,6 +2,9 @@
 claims with their verdicts, execution times, failure reasons, figures, the decisions taken, the
 steps' wall times, and the config, seeds, checkpoint ids and git commits behind every number.
 Rows that have not run say so ("not run", with the reason the ledger knows).
+
+results.json beside it holds the same rows and verdicts as data (`results_data`), so a later
+comparison (another suite version, more training seeds) reads numbers, not markdown.
 """
 
 from __future__ import annotations
@@ -206,6 +209,22 @@ def _config_section(cmd, commit) -> str:
     return "\n".join(lines)
 
 
+def _row_data(row) -> dict:
+    """A Row as JSON: what ran, per task and per training seed, and where it came from."""
+    return {"label": row.label, "ran": row.ran, "complete": row.complete, "note": row.note,
+            "overall": row.overall, "per_task": row.per_task, "by_seed": {str(k): v for k, v in row.by_seed.items()},
+            "failures": dict(sorted(row.failures.items())), "times_to_success_s": row.times_s,
+            "latency_median_s": row.latency_median_s, "config_id": row.config_id,
+            "checkpoint_ids": row.checkpoint_ids, "git_commits": list(row.git_commits), "eval_seeds": row.seeds}
+
+
+def results_data(cmd, rows, verdicts, prov) -> dict:
+    """results.json: the command, the commit, every row (`_row_data`) and every claim's verdict."""
+    return {"command": dataclasses.asdict(cmd), "git_commit": prov.get("git_commit"),
+            "rows": {name: _row_data(r) for name, r in rows.items()},
+            "claims": [dataclasses.asdict(v) for v in verdicts]}
+
+
 def write_report(cmd, plan, ctx, ledger) -> Path:
     from fawam.data.store import provenance
 
@@ -279,5 +298,6 @@ def write_report(cmd, plan, ctx, ledger) -> Path:
     p["report"].parent.mkdir(parents=True, exist_ok=True)
     from fawam.files import write_text_atomic
 
+    write_text_atomic(p["results"], json.dumps(results_data(cmd, rows, verdicts, prov), indent=1, sort_keys=True))
     write_text_atomic(p["report"], "\n".join(md))
     return p["report"]
