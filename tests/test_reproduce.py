@@ -13,7 +13,7 @@ import fawam.presets as presets
 from fawam.cli import build_parser, main, options
 from fawam.eval.config import EvalCommand, config_id, episode_config, runtime_config
 from fawam.presets import EVAL_FIRST_SEED, PRESET_NAMES, TRAIN_PRESETS
-from fawam.reproduce import claims
+from fawam.reproduce import claims, figures
 from fawam.reproduce.command import ReproduceCommand, run_steps
 from fawam.reproduce.ledger import Ledger
 from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, budget, build_plan, select, tau_row
@@ -147,7 +147,7 @@ def test_a_training_seed_reaches_the_trainer_and_a_run_of_another_seed_is_not_do
     assert not done(plan["ae"], ctx)
 
 
-def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree():
+def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree(tmp_path):
     from fawam.reproduce.results import merge_seeds
 
     a = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: _rows(a=_info(17, 20))["a"], 2: _rows(a=_info(19, 20))["a"]})
@@ -161,6 +161,7 @@ def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree():
     b2 = merge_seeds({0: _rows(b=_info(6, 20))["b"], 1: _rows(b=_info(18, 20))["b"], 2: _rows(b=_info(2, 20))["b"]})
     v = {x.key: x for x in claims.evaluate_claims({"fawam": a, "res_only": b2})}["res_lt_full"]
     assert v.verdict == claims.NOISE and "not above in every seed" in v.ours
+    assert figures.success_bars(rows, ["fawam", "res_only"], tmp_path / "s.png", "t").stat().st_size > 0
     partial = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: row_result("a", "a", {"episodes": []}, (TASK,), 20)})
     assert not partial.complete and "training seeds 1 not run" in partial.note
 

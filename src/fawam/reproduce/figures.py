@@ -1,5 +1,5 @@
-"""The report's PNG figures (matplotlib, Agg): success with Wilson whiskers beside the paper's
-rates, execution times, the tau curve, a measured-vs-predicted wrench trace with the corrector's
+"""The report's PNG figures (matplotlib, Agg): success with Wilson whiskers (and each training
+seed's rate) beside the paper's rates, execution times, the tau curve, a measured-vs-predicted wrench trace with the corrector's
 gate, and failure reasons. Each function draws what has run and returns None when nothing has.
 """
 
@@ -36,7 +36,8 @@ def _save(fig, path: Path) -> Path:
 
 
 def success_bars(rows: dict, names: list[str], path: Path, title: str) -> Path | None:
-    """Overall success per row with its 95% Wilson interval; the paper's rate as a black mark."""
+    """Overall success per row with its 95% Wilson interval; the paper's rate as a black mark;
+    a row of several training seeds also shows each seed's rate as a dot."""
     names = [n for n in names if n in rows and rows[n].ran]
     if not names:
         return None
@@ -46,6 +47,11 @@ def success_bars(rows: dict, names: list[str], path: Path, title: str) -> Path |
     rate = np.array([rows[n].overall["success_rate"] for n in names])
     ci = np.array([rows[n].overall["wilson_95"] for n in names])
     ax.bar(x, 100 * rate, color="#e88977", yerr=100 * np.abs(ci.T - rate), capsize=3, label="ours (95% Wilson)")
+    per_seed = [(i, s["success_rate"]) for i, n in enumerate(names) if len(rows[n].by_seed) > 1
+                for s in rows[n].by_seed.values()]
+    if per_seed:
+        ax.scatter([i + 0.22 for i, _ in per_seed], [100 * r for _, r in per_seed], s=9, color="#444", zorder=4,
+                   label="one training seed")
     paper = [(i, paper_overall(n)) for i, n in enumerate(names) if paper_overall(n) is not None]
     if paper:
         ax.scatter([i for i, _ in paper], [100 * p for _, p in paper], marker="_", s=300, color="k", zorder=3,
