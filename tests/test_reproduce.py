@@ -87,6 +87,9 @@ def test_the_world_model_rows_are_measured_before_the_vla_baselines_train():
         first_vla = names.index(f"vla_none{k}")
         assert names.index(f"eval_fawam{k}") < first_vla and names.index(f"eval_res_only{k}") < first_vla
         assert names.index(f"eval_fawam_base_both{k}") < first_vla < names.index(f"eval_pi05{k}")
+        # each VLA's rows right after its training, before the next VLA trains
+        assert names.index(f"eval_pi05_latency{k}") < names.index(f"vla_forcevla{k}") < \
+            names.index(f"eval_forcevla{k}") < names.index(f"vla_tavla{k}") < names.index(f"eval_tavla{k}")
     assert names.index("eval_tavla_latency") < names.index("ae_seed1")      # seed 0 whole, first
 
 

@@ -213,10 +213,17 @@ def build_plan(cmd) -> list[Step]:
 def world_model_first(steps: list[Step]) -> list[Step]:
     """`steps` with the VLA baselines' trainings, and every step that reads them, moved behind the
     rest: the world-model rows (FAWAM, its ablations, GE-Act, the correctors) are measured as soon as
-    stage 2 has trained, about three VLA trainings sooner, and a run stopped in between keeps them."""
-    late = {s.name for s in steps if s.kind == "train" and s.spec.stage == "vla"}
-    late |= set().union(*(dependants(steps, n) for n in late))
-    return [s for s in steps if s.name not in late] + [s for s in steps if s.name in late]
+    stage 2 has trained, about three VLA trainings sooner, and a run stopped in between keeps them.
+    Each VLA's rows follow its own training, a training sooner than after all three."""
+    trains = [s for s in steps if s.kind == "train" and s.spec.stage == "vla"]
+    late = {s.name for s in trains}.union(*(dependants(steps, s.name) for s in trains))
+    ordered, placed = [s for s in steps if s.name not in late], set()
+    for t in trains:
+        placed.add(t.name)
+        ordered += [t] + [s for s in steps if s.name in late - placed and s.kind != "train"
+                          and set(s.needs) & late <= placed]
+        placed |= {s.name for s in ordered}
+    return ordered + [s for s in steps if s.name in late - placed]
 
 
 def _eval(name, label, groups, policy, corrector, spec: EvalSpec) -> Step:
