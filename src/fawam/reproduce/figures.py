@@ -1,6 +1,7 @@
 """The report's PNG figures (matplotlib, Agg): success with Wilson whiskers (and each training
-seed's rate) beside the paper's rates, execution times, the tau curve, a measured-vs-predicted wrench trace with the corrector's
-gate, and failure reasons. Each function draws what has run and returns None when nothing has.
+seed's rate) beside the paper's rates, execution times, the tau curve, a measured-vs-predicted
+wrench trace with the corrector's gate, and failure reasons. Each function draws what has run and
+returns None when nothing has.
 """
 
 from __future__ import annotations
