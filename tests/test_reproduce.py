@@ -164,7 +164,10 @@ def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree(tm
     b2 = merge_seeds({0: _rows(b=_info(6, 20))["b"], 1: _rows(b=_info(18, 20))["b"], 2: _rows(b=_info(2, 20))["b"]})
     v = {x.key: x for x in claims.evaluate_claims({"fawam": a, "res_only": b2})}["res_lt_full"]
     assert v.verdict == claims.NOISE and "not above in every seed" in v.ours
-    assert figures.success_bars(rows, ["fawam", "res_only"], tmp_path / "s.png", "t").stat().st_size > 0
+    # the figure marks each seed: the pooled row draws otherwise than one seed of the same 54/60
+    one = {"fawam": _rows(a=_info(54, 60))["a"]}
+    assert figures.success_bars(rows, ["fawam"], tmp_path / "seeds.png", "t").read_bytes() != \
+        figures.success_bars(one, ["fawam"], tmp_path / "one.png", "t").read_bytes()
     partial = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: row_result("a", "a", {"episodes": []}, (TASK,), 20)})
     assert not partial.complete and "training seeds 1 not run" in partial.note
 

@@ -157,7 +157,8 @@ def _stages_table(plan, ledger) -> str:
         status = e["status"]
         note = e.get("error") or (f"needs {', '.join(e['needs'])}" if e.get("needs") else "") or \
             (e.get("detail") or {}).get("note", "")
-        if status == "blocked" and e.get("needs") and all(ledger.stages.get(n, {}).get("status") == "done" for n in e.get("needs", ())):
+        if status == "blocked" and (needs := e.get("needs")) and \
+                all(ledger.stages.get(n, {}).get("status") == "done" for n in needs):
             # blocked in an earlier invocation; a report written while the run goes on says so
             status, note = "pending", f"was blocked on {', '.join(e['needs'])}, which finished since"
         body.append([s.name, status, wall, e.get("finished_at", "-"), note.replace("|", "/")[:160]])
