@@ -10,12 +10,14 @@ import pytest
 from test_policy import make_policy, save_policy
 
 from fawam.cli import main
-from fawam.eval.config import EvalCommand, runtime_config
+from fawam.eval.config import EvalCommand, resolve_policy, runtime_config, with_suite_version
 from fawam.eval.rollout import TaskRunner
-from fawam.eval.run import checkpoint_ids, run_eval
+from fawam.eval.run import run_eval
 from fawam.eval.stats import wilson_interval
 from fawam.eval.video import predicted_wrench
+from fawam.policies.scripted import SCRIPTED_MODES
 from fawam.presets import EVAL_FIRST_SEED
+from fawam.suite import DEFAULT_SUITE_VERSION
 
 # The privileged expert as a 1 Hz chunk policy on suite v0 (the floating tool): Peel Cucumber
 # succeeds in ~6 s of simulated time, Pivot Box jams in ~2 s; neither renders, so an episode costs
@@ -145,12 +147,14 @@ def test_a_checkpoint_policy_sees_images_of_its_size_and_is_named_by_its_module_
     assert {c: img.shape for c, img in runner.robot.observe()["images"].items()} == \
         {c: (64, 96, 3) for c in ("wrist", "front", "top")}
     runner.close()
-    modules = json.loads((path / "config.json").read_text())["modules"]
-    assert checkpoint_ids(cmd) == {"policy": modules, "corrector": None}
+    config = json.loads((path / "config.json").read_text())
+    source = resolve_policy(cmd)
+    assert (source.kind, source.name, source.image_size) == ("checkpoint", str(path), (96, 64))
+    assert source.checkpoint_ids == {"policy": config["modules"], "corrector": None}
     # the loop requests a chunk as the checkpoint's own runs out (tiny: 8 actions), never holding still
-    chunk_len = json.loads((path / "config.json").read_text())["windows"]["chunk_len"]
-    assert runtime_config(cmd, video=False).period_s == pytest.approx(chunk_len / 30) and chunk_len < 30
-    assert runtime_config(_cmd(tmp_path), video=False).period_s == 1.0          # a scripted policy: 1 s
+    chunk_len = config["windows"]["chunk_len"]
+    assert runtime_config(cmd, source).period_s == pytest.approx(chunk_len / 30) and chunk_len < 30
+    assert runtime_config(_cmd(tmp_path), resolve_policy(_cmd(tmp_path))).period_s == 1.0   # a scripted policy: 1 s
     scripted = TaskRunner("erase_whiteboard", _cmd(tmp_path), render=False)   # reads no image: none rendered
     scripted.robot.reset(seed=EVAL_FIRST_SEED)
     assert "images" not in scripted.robot.observe()
@@ -214,6 +218,33 @@ def _refusal(argv, capsys) -> str:
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err, err
     return err.split(": error: ", 1)[1].strip()
+
+
+def test_a_scripted_spec_resolves_to_the_suites_chunk_and_the_default_suite():
+    cmd = EvalCommand(policy="scripted")                    # bare `scripted` is scripted:noisy
+    source = resolve_policy(cmd)
+    assert (source.kind, source.name, source.chunk_len, source.image_size) == ("scripted", "noisy", 30, None)
+    assert source.trained_suite is None and source.server_metadata is None
+    assert source.checkpoint_ids == {"policy": "scripted:noisy", "corrector": None}
+    assert with_suite_version(cmd, source).suite_version == DEFAULT_SUITE_VERSION
+
+
+def test_eval_names_the_valid_scripted_modes_for_a_bad_one(tmp_path, capsys):
+    said = _refusal(["eval", "--policy", "scripted:bogus", "--out", str(tmp_path / "out")], capsys)
+    assert "unknown scripted mode 'bogus'" in said and all(f"scripted:{m}" in said for m in SCRIPTED_MODES)
+    assert not (tmp_path / "out").exists()
+
+
+def test_eval_parses_the_policy_spec_once(tmp_path, capsys, monkeypatch):
+    import fawam.policies.load as load
+
+    parsed = []
+    real = load.parse_policy_spec
+    monkeypatch.setattr(load, "parse_policy_spec", lambda spec: parsed.append(spec) or real(spec))
+    assert main(["eval", "--policy", "scripted:privileged", "--tasks", "pivot_box", "--trials", "1",
+                 "--suite-version", "v0", "--out", str(tmp_path), "--no-progress"]) == 0
+    assert parsed == ["scripted:privileged"]
+    assert json.loads((tmp_path / "eval_info.json").read_text())["checkpoint_ids"]["policy"] == "scripted:privileged"
 
 
 def test_eval_and_serve_name_a_missing_checkpoint_alike(tmp_path, capsys):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import fawam  # noqa: F401  (registers the ids)
-from fawam.eval.config import EvalCommand, with_suite_version
+from fawam.eval.config import EvalCommand, PolicySource, resolve_policy, with_suite_version
 from fawam.sim import make_env
 from fawam.sim.config import SimConfig
 from fawam.sim.fr3 import TORQUE_LIMIT_NM, FR3Arm, rotation_error, solve_ik
@@ -152,17 +152,15 @@ def test_ik_reaches_a_pose_and_refuses_one_out_of_reach():
         solve_ik(env.model, np.array([1.5, 0.0, 0.2, 0.0, 0.0, 0.0]))
 
 
-def test_a_checkpoint_is_evaluated_on_its_own_suite_unless_asked(monkeypatch):
-    import fawam.policies.load as load
-
-    monkeypatch.setattr(load, "policy_suite_version", lambda spec: "v0")
-    cmd = EvalCommand(policy="some/checkpoint")
-    assert with_suite_version(cmd).suite_version == "v0"
+def test_a_checkpoint_is_evaluated_on_its_own_suite_unless_asked():
+    v0 = PolicySource("checkpoint", "some/checkpoint", 30, "v0", (128, 96), {"policy": {}, "corrector": None})
+    assert with_suite_version(EvalCommand(policy="some/checkpoint"), v0).suite_version == "v0"
     with pytest.raises(ValueError, match="trained on suite v0.*--other-suite"):
-        with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1"))
-    assert with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1", other_suite=True)).suite_version == "v1"
-    monkeypatch.setattr(load, "policy_suite_version", lambda spec: None)
-    assert with_suite_version(EvalCommand(policy="scripted:anchored")).suite_version == "v1"
+        with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1"), v0)
+    assert with_suite_version(EvalCommand(policy="some/checkpoint", suite_version="v1", other_suite=True),
+                              v0).suite_version == "v1"
+    scripted = EvalCommand(policy="scripted:anchored")
+    assert with_suite_version(scripted, resolve_policy(scripted)).suite_version == "v1"
 
 
 def sliding_force(version: str, options: dict | None = None) -> tuple[float, float]:

@@ -11,7 +11,7 @@ import pytest
 
 import fawam.presets as presets
 from fawam.cli import build_parser, main, options
-from fawam.eval.config import EvalCommand, config_id, episode_config, runtime_config
+from fawam.eval.config import EvalCommand, config_id, episode_config, resolve_policy, runtime_config
 from fawam.presets import EVAL_FIRST_SEED, PRESET_NAMES, TRAIN_PRESETS
 from fawam.reproduce import claims, figures
 from fawam.reproduce.command import ReproduceCommand, run_steps
@@ -210,8 +210,9 @@ def test_help_does_not_import_torch(argv):
 def test_corrector_hz_reaches_the_runtime_and_the_episode_config_id():
     base = EvalCommand(policy="scripted:noisy")
     fast = dataclasses.replace(base, corrector_hz=120.0)
-    assert runtime_config(fast, video=False).corrector_hz == 120.0 and runtime_config(base, False).corrector_hz == 10
-    assert config_id(episode_config(base, {})) != config_id(episode_config(fast, {}))
+    scripted = resolve_policy(base)
+    assert runtime_config(fast, scripted).corrector_hz == 120.0 and runtime_config(base, scripted).corrector_hz == 10
+    assert config_id(episode_config(base, scripted)) != config_id(episode_config(fast, scripted))
     parsed = options(EvalCommand, build_parser().parse_args(["eval", "--policy", "scripted:noisy", "--corrector-hz",
                                                              "120"]))
     assert parsed == fast

@@ -135,11 +135,11 @@ def test_a_scripted_policy_over_the_network_drives_the_loop_exactly_as_in_proces
 
 
 def test_eval_remote_gives_the_in_process_outcomes_on_the_same_seeds(tmp_path, monkeypatch):
-    import fawam.eval.run as run_module
+    import fawam.eval.config as eval_config
 
     reads = []
-    real = run_module.remote_metadata
-    monkeypatch.setattr(run_module, "remote_metadata", lambda url: reads.append(url) or real(url))
+    real = eval_config.remote_metadata
+    monkeypatch.setattr(eval_config, "remote_metadata", lambda url: reads.append(url) or real(url))
     server = serve("scripted:privileged", suite_version="v0")        # _cmd evaluates on v0
     try:
         remote = run_eval(_cmd(tmp_path / "remote", policy=None, remote=server.url))

@@ -1,6 +1,7 @@
 """What one `fawam eval` asks for (the CLI's options are these fields), and which of them define
 the episodes: a rerun into the same directory may change how many trials, which tasks, how many
-workers and videos, but not what an episode computes (`episode_config`)."""
+workers and videos, but not what an episode computes (`episode_config`). `resolve_policy` reads
+what the evaluation needs of its policy once, into a PolicySource that the rest is given."""
 
 from __future__ import annotations
 
@@ -88,16 +89,54 @@ class EvalCommand:
         RuntimeConfig(**_runtime_fields(self)).ticks(WRENCH_HZ)
 
 
-def episode_config(cmd: EvalCommand, checkpoint_ids: dict, runtime: RuntimeConfig | None = None) -> dict:
+@dataclass(frozen=True)
+class PolicySource:
+    """Where one evaluation's chunks come from, resolved once before any episode (`resolve_policy`):
+    the spec parsed, a checkpoint's config.json or a policy server's metadata read."""
+    kind: str                             # "scripted", "checkpoint" or "remote"
+    name: str                             # the scripted mode, the checkpoint directory or the server's URL
+    chunk_len: int                        # T: actions per chunk, the loop's
+    trained_suite: str | None             # the suite it was trained on (a server: serves); None: any
+    image_size: tuple[int, int] | None    # (width, height) of the images it reads; None: it reads none
+    checkpoint_ids: dict                  # {"policy": ..., "corrector": ...}: what the episode config names
+    server_metadata: dict | None = None   # what a policy server sent on connecting
+
+
+def resolve_policy(cmd: EvalCommand) -> PolicySource:
+    """`cmd`'s policy and corrector, resolved once: a bad scripted mode is one ValueError naming the
+    valid ones, a missing checkpoint the error every command gives. The ids are the checkpoints'
+    module ids (config.json "modules"; a directory stays valid moved or copied), 'scripted:<mode>'
+    for a scripted policy, the server's model_id for a remote one, None for no corrector."""
+    from fawam.policies.checkpoint import read_config
+    from fawam.policies.load import (chunk_len_of, existing_checkpoint, image_size_of, parse_policy_spec,
+                                     suite_version_of)
+    from fawam.suite import CHUNK_LEN
+
+    kind, name = ("remote", cmd.remote) if cmd.remote else parse_policy_spec(cmd.policy)
+    config = read_config(existing_checkpoint(name)) if kind == "checkpoint" else None   # named before the corrector
+    corrector = read_config(existing_checkpoint(cmd.corrector, "corrector"))["modules"] if cmd.corrector else None
+    if kind == "checkpoint":
+        return PolicySource(kind, name, chunk_len_of(config), suite_version_of(config), image_size_of(config),
+                            {"policy": config["modules"], "corrector": corrector})
+    if kind == "remote":
+        # A server's T is taken to be the paper's, as eval always has (its metadata's chunk_len is unread).
+        meta = remote_metadata(name)
+        size = meta.get("image_size")
+        return PolicySource(kind, name, CHUNK_LEN, meta.get("suite_version"),
+                            None if size is None else (int(size[0]), int(size[1])),
+                            {"policy": meta.get("model_id"), "corrector": corrector}, server_metadata=meta)
+    return PolicySource(kind, name, CHUNK_LEN, None, None, {"policy": f"scripted:{name}", "corrector": corrector})
+
+
+def episode_config(cmd: EvalCommand, source: PolicySource, runtime: RuntimeConfig | None = None) -> dict:
     """Everything an episode's outcome depends on besides its task and seed: the policy (or the
-    server) and the corrector by their module ids, not by where they lie (a directory of
-    checkpoints and evaluations stays valid moved or copied), the conditions, the runtime config
-    (`runtime`, else `runtime_config(cmd)`) and the safety config."""
+    server) and the corrector by their ids (`source.checkpoint_ids`), the conditions, the runtime
+    config (`runtime`, else `runtime_config(cmd, source)`) and the safety config."""
     from fawam.runtime import SafetyConfig
 
-    runtime = runtime_config(cmd) if runtime is None else runtime
-    config = {"checkpoint_ids": checkpoint_ids, "suite_version": cmd.suite_version, "perturbation": cmd.perturbation,
-              "runtime": runtime.to_dict(), "safety": SafetyConfig().to_dict()}
+    runtime = runtime_config(cmd, source) if runtime is None else runtime
+    config = {"checkpoint_ids": source.checkpoint_ids, "suite_version": cmd.suite_version,
+              "perturbation": cmd.perturbation, "runtime": runtime.to_dict(), "safety": SafetyConfig().to_dict()}
     if cmd.remote:
         config["remote"] = cmd.remote
     return config
@@ -111,20 +150,14 @@ def remote_metadata(url: str) -> dict:
         return dict(remote.metadata)
 
 
-def with_suite_version(cmd: EvalCommand, server_metadata: dict | None = None) -> EvalCommand:
+def with_suite_version(cmd: EvalCommand, source: PolicySource) -> EvalCommand:
     """`cmd` with its suite version decided: the one asked for, else the policy's training suite
     (a checkpoint trained before the suite had versions: v0; a policy server's: the one its
     metadata names), else the default. A policy is evaluated on another suite than its own only
-    with `other_suite`. `server_metadata`: a policy server's metadata already read (else a
-    connection reads it)."""
+    with `other_suite`."""
     import dataclasses
 
-    from fawam.policies.load import policy_suite_version
-
-    if cmd.remote:
-        trained = (server_metadata if server_metadata is not None else remote_metadata(cmd.remote)).get("suite_version")
-    else:
-        trained = policy_suite_version(cmd.policy)
+    trained = source.trained_suite
     version = cmd.suite_version or trained or DEFAULT_SUITE_VERSION
     if trained is not None and version != trained and not cmd.other_suite:
         what = f"the policy server {cmd.remote} serves" if cmd.remote else f"the policy {cmd.policy} was trained on"
@@ -142,14 +175,9 @@ def _runtime_fields(cmd: EvalCommand) -> dict:
             "chunk_period_s": cmd.chunk_period_s, "splice_blend_steps": int(cmd.splice_blend_steps)}
 
 
-def runtime_config(cmd: EvalCommand, video: bool = False) -> RuntimeConfig:
+def runtime_config(cmd: EvalCommand, source: PolicySource, video: bool = False) -> RuntimeConfig:
     """The loop's config: the paper's rates (RuntimeConfig's defaults) but this run's corrector
-    rate, its gate threshold and latency mode, and the per-tick trace where a video is drawn from it.
-    It reads a checkpoint policy's config: `fawam eval` builds it once and hands it to its runners."""
-    from fawam.policies.load import policy_chunk_len
-
-    # The loop's T is the policy's own (30 for the paper's; the `tiny` preset's checkpoints hold
-    # 8): a chunk is requested as the last one runs out, never after holding still. A policy
-    # server's is not known here: the paper's (RuntimeConfig's default).
-    chunk_len = RuntimeConfig.chunk_len if cmd.remote else policy_chunk_len(cmd.policy)
-    return RuntimeConfig(**_runtime_fields(cmd), record_trace=video, chunk_len=chunk_len)
+    rate, its gate threshold and latency mode, the policy's chunk length (30 for the paper's; the
+    `tiny` preset's checkpoints hold 8: a chunk is requested as the last one runs out, never after
+    holding still), and the per-tick trace where a video is drawn from it."""
+    return RuntimeConfig(**_runtime_fields(cmd), record_trace=video, chunk_len=source.chunk_len)

@@ -123,32 +123,32 @@ def load_corrector(cmd):
 
 class TaskRunner:
     """One task's env, robot, policy and corrector, built once and reused for its episodes; the
-    runtime config (fawam.eval.config.runtime_config) and the corrector are the evaluation's,
-    given by its caller, else resolved here once."""
+    policy source (fawam.eval.config.resolve_policy), the runtime config and the corrector are the
+    evaluation's, given by its caller, else resolved here once."""
 
-    def __init__(self, task: str, cmd, render: bool, runtime=None, corrector=None):
-        from fawam.eval.config import runtime_config
-        from fawam.policies.load import load_policy, policy_image_size
+    def __init__(self, task: str, cmd, render: bool, source=None, runtime=None, corrector=None):
+        from fawam.eval.config import resolve_policy, runtime_config
         from fawam.sim import make_env
         from fawam.sim.robot_io import SimRobot
 
-        if cmd.remote:                     # the server says what it reads; it resets with our task and seed
-            from fawam.runtime.remote import RemotePolicy
-
-            self.policy = RemotePolicy(cmd.remote, task=task)
-            size = self.policy.metadata.get("image_size")
-        else:
-            size = policy_image_size(cmd.policy)
-        kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
+        source = resolve_policy(cmd) if source is None else source
+        size = source.image_size       # a scripted policy reads none; a server said what it reads
+        kw = {} if size is None else {"image_width": size[0], "image_height": size[1]}
         if getattr(cmd, "suite_version", None):
             kw["suite_version"] = cmd.suite_version
         self.task, self.cmd = task, cmd
         self.env = make_env(task, render=render or size is not None, perturbation=cmd.perturbation, **kw)
         self.robot = MeasuredRobot(SimRobot(self.env))
-        if not cmd.remote:
-            self.policy = load_policy(cmd.policy, self.env)
+        if source.kind == "remote":        # the server resets with our task and seed
+            from fawam.runtime.remote import RemotePolicy
+
+            self.policy = RemotePolicy(source.name, task=task)
+        else:
+            from fawam.policies.load import load_parsed_policy
+
+            self.policy = load_parsed_policy(source.kind, source.name, self.env)
         self.corrector = corrector if corrector is not None else load_corrector(cmd)
-        self.runtime = runtime if runtime is not None else runtime_config(cmd)
+        self.runtime = runtime if runtime is not None else runtime_config(cmd, source)
 
     def run(self, seed: int, draw: bool = False) -> tuple[dict, dict | None]:
         """Run the episode of `seed`; returns its record and, with `draw`, what its video needs:

@@ -30,44 +30,23 @@ import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
-from fawam.eval.config import (EvalCommand, config_id, episode_config, remote_metadata, runtime_config,
-                               with_suite_version)
+from fawam.eval.config import (EvalCommand, PolicySource, config_id, episode_config, resolve_policy,
+                               runtime_config, with_suite_version)
 from fawam.files import to_jsonable, write_text_atomic
 
 CONFIG_FILE = "config.json"
 INFO_FILE = "eval_info.json"
 
 
-def checkpoint_ids(cmd: EvalCommand, server_metadata: dict | None = None) -> dict:
-    """The module ids (config.json "modules") of the policy and corrector checkpoints;
-    'scripted:<mode>' for a scripted policy, the server's model_id for a remote one, None for no
-    corrector."""
-    from fawam.policies.load import existing_checkpoint, parse_policy_spec
-
-    def ids(directory: str, what: str = "policy") -> dict:
-        from fawam.policies.checkpoint import read_config
-
-        return read_config(existing_checkpoint(directory, what))["modules"]
-
-    if cmd.remote:
-        policy = (server_metadata if server_metadata is not None else remote_metadata(cmd.remote)).get("model_id")
-    else:
-        kind, arg = parse_policy_spec(cmd.policy)
-        policy = ids(arg) if kind == "checkpoint" else f"scripted:{arg}"
-    return {"policy": policy, "corrector": ids(cmd.corrector, "corrector") if cmd.corrector else None}
-
-
-def load_checkpoints(cmd: EvalCommand):
+def load_checkpoints(cmd: EvalCommand, source: PolicySource):
     """Load the policy and corrector checkpoints here, before any output, as `fawam serve` loads its
     policy: a missing, mismatched or damaged one is one error, not one in every episode. The
     policy stays loaded for the episodes of this process; the corrector (None without one) is
     returned for them."""
-    from fawam.policies.load import existing_checkpoint, load_checkpoint, parse_policy_spec
+    from fawam.policies.load import existing_checkpoint, load_checkpoint
 
-    if cmd.policy:
-        kind, arg = parse_policy_spec(cmd.policy)
-        if kind == "checkpoint":
-            load_checkpoint(arg)
+    if source.kind == "checkpoint":
+        load_checkpoint(source.name)
     if cmd.corrector:
         from fawam.policies.residual_corrector import LearnedCorrector
 
@@ -118,12 +97,13 @@ def read_record(path: Path, cid: str) -> dict | None:
 
 class EpisodeRunner:
     """Runs and writes episodes of any task, building each task's env and policy once, with one
-    runtime config and one corrector (loaded here unless given) for all of them."""
+    policy source, one runtime config and one corrector (loaded here unless given) for all of them."""
 
-    def __init__(self, cmd: EvalCommand, cid: str, commit: str | None, runtime, corrector=None):
+    def __init__(self, cmd: EvalCommand, source: PolicySource, cid: str, commit: str | None, runtime,
+                 corrector=None):
         from fawam.eval.rollout import load_corrector
 
-        self.cmd, self.cid, self.commit, self.runtime = cmd, cid, commit, runtime
+        self.cmd, self.source, self.cid, self.commit, self.runtime = cmd, source, cid, commit, runtime
         self.corrector = corrector if corrector is not None else load_corrector(cmd)
         self.runners: dict = {}
 
@@ -134,7 +114,7 @@ class EpisodeRunner:
         draw = trial < self.cmd.videos
         key = (task, draw)
         if key not in self.runners:
-            self.runners[key] = TaskRunner(task, self.cmd, render=draw, runtime=self.runtime,
+            self.runners[key] = TaskRunner(task, self.cmd, render=draw, source=self.source, runtime=self.runtime,
                                            corrector=self.corrector)
         record, drawing = self.runners[key].run(seed, draw=draw)
         record.update(trial=trial, video=None, config_id=self.cid, git_commit=self.commit)
@@ -161,26 +141,28 @@ class EpisodeRunner:
 _RUNNER: EpisodeRunner | None = None   # a worker process's runner
 
 
-def _init_worker(cmd: EvalCommand, cid: str, commit: str | None, runtime, threads: int) -> None:
+def _init_worker(cmd: EvalCommand, source: PolicySource, cid: str, commit: str | None, runtime,
+                 threads: int) -> None:
     global _RUNNER
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     os.environ.setdefault("OMP_NUM_THREADS", str(threads))   # before any torch import
-    _RUNNER = EpisodeRunner(cmd, cid, commit, runtime)   # the worker loads its own corrector
+    _RUNNER = EpisodeRunner(cmd, source, cid, commit, runtime)   # the worker loads its own corrector
 
 
 def _run_in_worker(task: str, trial: int) -> dict:
     return _RUNNER.run(task, trial)
 
 
-def _run_all(cmd: EvalCommand, cid: str, commit: str | None, runtime, corrector, todo: list[tuple[str, int]],
-             on_done) -> None:
-    """Run every (task, trial) of `todo` under `runtime` (RuntimeConfig) with `corrector` (this
-    process's; a worker process loads its own); `on_done(record)` for each as it finishes. Errors
+def _run_all(cmd: EvalCommand, source: PolicySource, cid: str, commit: str | None, runtime, corrector,
+             todo: list[tuple[str, int]], on_done) -> None:
+    """Run every (task, trial) of `todo` with the policy of `source` under `runtime` (RuntimeConfig)
+    with `corrector` (this process's; a worker process loads its own: the source is handed over
+    as it is, never resolved again); `on_done(record)` for each as it finishes. Errors
     in episodes are collected and raised together once the others have run."""
     errors = {}
     n = min(cmd.workers, len(todo))
     if n <= 1:
-        runner = EpisodeRunner(cmd, cid, commit, runtime, corrector)
+        runner = EpisodeRunner(cmd, source, cid, commit, runtime, corrector)
         try:
             for key in todo:
                 try:
@@ -192,7 +174,7 @@ def _run_all(cmd: EvalCommand, cid: str, commit: str | None, runtime, corrector,
     else:
         threads = max(1, (os.cpu_count() or 1) // n)
         with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(cmd, cid, commit, runtime, threads)) as pool:
+                                 initargs=(cmd, source, cid, commit, runtime, threads)) as pool:
             futures = {pool.submit(_run_in_worker, *key): key for key in todo}
             try:
                 pending = set(futures)
@@ -221,11 +203,11 @@ def run_eval(cmd: EvalCommand) -> dict:
     from fawam.eval.stats import success_table
 
     cmd.validate()
-    corrector = load_checkpoints(cmd)
-    meta = remote_metadata(cmd.remote) if cmd.remote else None      # one connection reads what both need
-    cmd = with_suite_version(cmd, meta)
-    ids, runtime = checkpoint_ids(cmd, meta), runtime_config(cmd)
-    config = episode_config(cmd, ids, runtime)
+    source = resolve_policy(cmd)          # the spec parsed, the configs or the server's metadata read: once
+    corrector = load_checkpoints(cmd, source)
+    cmd = with_suite_version(cmd, source)
+    runtime = runtime_config(cmd, source)
+    config = episode_config(cmd, source, runtime)
     cid = config_id(to_jsonable(config))
     out = cmd.out_dir
     claim_out_dir(out, config)
@@ -247,12 +229,13 @@ def run_eval(cmd: EvalCommand) -> dict:
 
     try:
         if todo:
-            _run_all(cmd, cid, prov["git_commit"], runtime, corrector, todo, on_done)
+            _run_all(cmd, source, cid, prov["git_commit"], runtime, corrector, todo, on_done)
     finally:
         bar.close()
     episodes = [records[key] for key in wanted]
     per_task, overall = success_table(episodes, cmd.task_list)
-    info = {"command": dataclasses.asdict(cmd), "config": config, "config_id": cid, "checkpoint_ids": ids,
+    info = {"command": dataclasses.asdict(cmd), "config": config, "config_id": cid,
+            "checkpoint_ids": source.checkpoint_ids,
             "seeds": {"first": cmd.first_seed, "per_task": cmd.trials}, "provenance": prov,
             "tasks": per_task, "overall": overall, "episodes": episodes}
     info = to_jsonable(info, nonfinite_as_null=True)

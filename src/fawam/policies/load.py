@@ -70,7 +70,11 @@ def existing_checkpoint(path: str, what: str = "policy") -> str:
 
 def load_policy(spec: str, env):
     """The chunk policy named by `spec`, for episodes of `env` (a scripted policy reads its plan)."""
-    kind, arg = parse_policy_spec(spec)
+    return load_parsed_policy(*parse_policy_spec(spec), env)
+
+
+def load_parsed_policy(kind: str, arg: str, env):
+    """The chunk policy of a spec already parsed (parse_policy_spec's kind and argument)."""
     if kind == SCRIPTED_PREFIX:
         from fawam.policies.scripted import ScriptedChunkPolicy
 
@@ -97,8 +101,7 @@ def policy_image_size(spec: str) -> tuple[int, int] | None:
         return None
     from fawam.policies.checkpoint import read_config
 
-    h, w = read_config(existing_checkpoint(arg))["model"]["image_hw"]
-    return int(w), int(h)
+    return image_size_of(read_config(existing_checkpoint(arg)))
 
 
 def policy_chunk_len(spec: str) -> int:
@@ -111,7 +114,7 @@ def policy_chunk_len(spec: str) -> int:
         return CHUNK_LEN
     from fawam.policies.checkpoint import read_config
 
-    return int(read_config(existing_checkpoint(arg))["windows"]["chunk_len"])
+    return chunk_len_of(read_config(existing_checkpoint(arg)))
 
 
 def policy_suite_version(spec: str) -> str | None:
@@ -122,5 +125,20 @@ def policy_suite_version(spec: str) -> str | None:
         return None
     from fawam.policies.checkpoint import read_config
 
-    data = read_config(existing_checkpoint(arg)).get("data") or {}
+    return suite_version_of(read_config(existing_checkpoint(arg)))
+
+
+# What a checkpoint's config.json says of its policy, for a command that has read it once.
+
+def image_size_of(config: dict) -> tuple[int, int]:
+    h, w = config["model"]["image_hw"]
+    return int(w), int(h)
+
+
+def chunk_len_of(config: dict) -> int:
+    return int(config["windows"]["chunk_len"])
+
+
+def suite_version_of(config: dict) -> str | None:
+    data = config.get("data") or {}
     return data["suite_version"] if "suite_version" in data else "v0"

@@ -257,16 +257,17 @@ def eval_dir(step: Step, ctx: Context) -> Path:
     return seed_root(ctx.cmd.out_dir, step.seed) / "eval" / step.row.removeprefix("eval_")
 
 
-def expected_config_id(cmd) -> str | None:
-    """The episode config id `fawam eval` would give `cmd` now; None while a checkpoint is missing."""
-    from fawam.eval.config import config_id, episode_config
-    from fawam.eval.run import checkpoint_ids
+def expected_config_id(cmd, source=None) -> str | None:
+    """The episode config id `fawam eval` would give `cmd` now (`source`: its policy already
+    resolved); None while a checkpoint is missing."""
+    from fawam.eval.config import config_id, episode_config, resolve_policy
     from fawam.files import to_jsonable
 
     try:
-        return config_id(to_jsonable(episode_config(cmd, checkpoint_ids(cmd))))
+        source = resolve_policy(cmd) if source is None else source
     except FileNotFoundError:
         return None
+    return config_id(to_jsonable(episode_config(cmd, source)))
 
 
 def _eval_done(step: Step, ctx: Context) -> bool:
@@ -308,15 +309,16 @@ def _trace(step: Step, ctx: Context) -> dict:
     import numpy as np
 
     from fawam.data.store import provenance
+    from fawam.eval.config import resolve_policy
     from fawam.eval.rollout import TaskRunner
-    from fawam.eval.run import checkpoint_ids
     from fawam.eval.video import predicted_wrench
     from fawam.files import to_jsonable, write_text_atomic
 
     cmd = eval_command(step, ctx, out=ctx.paths["trace"])
     cmd.validate()
+    source = resolve_policy(cmd)
     task, seed = cmd.task_list[0], EVAL_FIRST_SEED
-    runner = TaskRunner(task, cmd, render=True)
+    runner = TaskRunner(task, cmd, render=True, source=source)
     try:
         record, drawing = runner.run(seed, draw=True)
     finally:
@@ -328,7 +330,7 @@ def _trace(step: Step, ctx: Context) -> dict:
                         predicted=predicted_wrench(tr, drawing["chunks"]), gates=gates,
                         corrected=np.asarray(tr["corrected"]))
     meta = {"task": task, "seed": seed, "tau": cmd.tau, "command": dataclasses.asdict(cmd),
-            "config_id": expected_config_id(cmd), "checkpoint_ids": checkpoint_ids(cmd),
+            "config_id": expected_config_id(cmd, source), "checkpoint_ids": source.checkpoint_ids,
             "provenance": provenance(), "record": record}
     write_text_atomic(out / TRACE_FILE, json.dumps(to_jsonable(meta, nonfinite_as_null=True), indent=1))
     return {"success": record["success"], "gate_activations": record["gate_activations"]}
