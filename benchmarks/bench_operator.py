@@ -7,6 +7,10 @@ its reaction delays. Both run through the runtime loop, as intervention collecti
     python benchmarks/bench_operator.py --episodes 10                       # seeds 500000..500009
     python benchmarks/bench_operator.py --episodes 10 --first-seed 600000 --perturbation
     python benchmarks/bench_operator.py --policy runs/small/action/final --tasks pivot_box --episodes 20
+    python benchmarks/bench_operator.py --policy scripted:privileged --operator recovery --episodes 20
+
+`--operator recovery` (the default of intervention collection, fawam.sim.recovery) or `press`
+(the gentle press-along-the-normal operator, fawam.sim.operator).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from fawam.policies.load import load_policy, policy_image_size
 from fawam.runtime import ControlLoop
 from fawam.sim import TASK_NAMES, make_env
 from fawam.sim.operator import InterventionOperator, operator_seed
+from fawam.sim.recovery import OPERATORS, RecoveryOperator
 from fawam.sim.robot_io import SimRobot
 
 
@@ -38,6 +43,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--first-seed", type=int, default=INTERVENTION_FIRST_SEED)
     p.add_argument("--perturbation", action="store_true")
+    p.add_argument("--operator", default="recovery", choices=OPERATORS)
+    p.add_argument("--suite-version", default=None, help="v1 (default) or v0")
     p.add_argument("--json", help="write per-episode records here")
     args = p.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
@@ -46,13 +53,15 @@ def main() -> None:
     for task in args.tasks:
         size = policy_image_size(args.policy)      # a checkpoint reads images at its own size
         kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
+        if args.suite_version:
+            kw["suite_version"] = args.suite_version
         env = make_env(task, render=size is not None, perturbation=args.perturbation, **kw)
         policy = load_policy(args.policy, env)
         t0 = time.perf_counter()
         recs = []
         for seed in seeds:
             base = rollout(env, policy, seed)["status"]
-            op = InterventionOperator(env, seed=operator_seed(seed))
+            op = (RecoveryOperator if args.operator == "recovery" else InterventionOperator)(env, seed=operator_seed(seed))
             s = rollout(env, policy, seed, op)
             w = s["status"]
             recs.append({"seed": seed, "base": base["success"], "base_failure": base["failure_reason"],

@@ -451,10 +451,14 @@ class ContactTaskEnv(gym.Env):
     def proprio(self) -> np.ndarray:
         return np.concatenate([self.tool_pose(), self.tool_velocity()]).astype(np.float32)
 
+    def state_observation(self) -> dict:
+        """The observation now without images: the filtered wrench window, proprio, instruction."""
+        return {"wrench": self._wrench_hist.astype(np.float32), "proprio": self.proprio(),
+                "instruction": self.instruction}
+
     def observation(self) -> dict:
         """The observation now (renders the cameras); `step` returns it, a runtime may call it."""
-        obs = {"wrench": self._wrench_hist.astype(np.float32), "proprio": self.proprio(),
-               "instruction": self.instruction}
+        obs = self.state_observation()
         if self.config.render:
             obs["images"] = self.render_cameras()
         return obs

@@ -33,10 +33,15 @@ class ExpertConfig:
     # robot's, `expert_force_loop_gain`: the slower an arm answers a new target, the lower)
     force_loop_gain: float | None = None
     max_offset_n: float = 60.0               # ... within +- this force's worth of depth
+    # The rate `act` is called at (None: the env's 30 Hz action rate). Every gain and speed is per
+    # second, so the same plan runs at 10, 30 or 120 Hz (the recovery operator's and an oracle's use).
+    rate_hz: float | None = None
 
     def validate(self) -> None:
         if self.mode not in EXPERT_MODES:
             raise ValueError(f"unknown expert mode {self.mode!r}; valid: {EXPERT_MODES}")
+        if self.rate_hz is not None and not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"ExpertConfig.rate_hz must be positive, got {self.rate_hz}")
 
     @property
     def noisy(self) -> bool:
@@ -51,6 +56,34 @@ def measured_force_world(obs: dict) -> np.ndarray:
     """Latest filtered wrist force rotated into the world frame (environment on tool)."""
     pose = obs["proprio"][:6].astype(np.float64)
     return rotation_matrix(pose[3:]) @ obs["wrench"][-1, :3].astype(np.float64)
+
+
+def per_step(fraction_per_30hz_step: float, dt_s: float) -> float:
+    """The fraction of an error a first-order loop removes in a step of dt_s, for a loop that
+    removes `fraction_per_30hz_step` of it per 30 Hz step: the same response per second at any rate."""
+    steps = dt_s * CONTROL_HZ
+    if abs(steps - 1.0) < 1e-12:
+        return fraction_per_30hz_step       # at 30 Hz exactly the fraction (demonstrations unchanged)
+    return 1.0 - (1.0 - fraction_per_30hz_step) ** steps
+
+
+def nearest_on_path(path: np.ndarray, point: np.ndarray, heading: np.ndarray | None = None,
+                    tie_m: float = 0.003) -> tuple[int, float]:
+    """(segment index, distance along it) of the point of a polyline nearest `point` (both [.., 2],
+    in metres). Paths that pass a place more than once (the experts' repeated lanes) have several
+    nearest points: among those within `tie_m` of the nearest, one whose segment runs along
+    `heading` (the tool's motion) if any, else the earliest (the most of the path still ahead)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    L = np.maximum(np.linalg.norm(ab, axis=1), 1e-12)
+    u = np.clip(np.einsum("ij,ij->i", point - a, ab) / L**2, 0.0, 1.0)
+    d = np.linalg.norm(a + ab * u[:, None] - point, axis=1)
+    near = np.flatnonzero(d <= d.min() + tie_m)
+    if heading is not None and np.linalg.norm(heading) > 1e-9:
+        along = near[(ab[near] @ heading) > 0]
+        near = along if len(along) else near
+    i = int(near[0])
+    return i, float(u[i] * L[i])
 
 
 def settled_near(obs: dict, goal_m: np.ndarray, within_m: float = 0.025, still_m_s: float = 0.005) -> bool:
@@ -106,6 +139,7 @@ class Expert:
         if self.cfg.force_loop_gain is None:
             self.cfg = replace(self.cfg, force_loop_gain=float(self.env.robot.expert_force_loop_gain))
         self.rng = np.random.default_rng(seed)
+        self.dt_s = 1.0 / self.cfg.rate_hz if self.cfg.rate_hz else float(self.env.dt_s)
 
     def reset(self, obs: dict, info: dict) -> None:
         geo = self.env.geometry()
@@ -113,6 +147,18 @@ class Expert:
         self.geo = self.estimate(geo) if self.cfg.noisy else geo
         self.t_s = 0.0
         self.on_reset(obs)
+
+    def resume(self, obs: dict) -> None:
+        """Take over an episode under way (the recovery operator, fawam.sim.recovery): plan from
+        the true geometry as it is now (after any perturbation) and rebuild the phase, the place on
+        the path and the press depth from the tool's state, so that the next `act` continues the
+        task from where the tool is, starting at the target the controller holds (no jump)."""
+        self.geo = self.geo_true = self.env.geometry()
+        self.on_reset(obs)
+        self.on_resume(obs)
+
+    def on_resume(self, obs: dict) -> None:
+        raise NotImplementedError(f"{type(self).__name__} cannot resume mid-episode")
 
     def estimate(self, geo: dict) -> dict:
         """The geometry a camera-based estimate would give; the task says which entries."""

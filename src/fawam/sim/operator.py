@@ -277,7 +277,7 @@ class InterventionOperator:
         if len(forces) == 0:
             return
         self._force_n = float(forces[-1])
-        rate = float((forces[-1] - forces[0]) / (times[-1] - times[0])) if len(forces) > 1 else 0.0
+        rate = self._force_rate(forces, times)
         # Force readings are judged tick by tick; the rate, the place and a lost contact need the
         # tool's state, known at the step's end only: they are judged on its last tick.
         kinds = [self.force_kind(f) for f in forces[:-1]] + [self.abnormal(forces[-1], rate)]
@@ -288,22 +288,33 @@ class InterventionOperator:
                 self._onset_t, self._kind = float(times[first]), kinds[first]
                 self._react_t = self._onset_t + float(self.rng.uniform(*self.cfg.delay_s))
         elif self.phase == WAITING:
-            if first is None:               # a transient: over before the operator reacted
+            if self._transient_over(first is None):     # over before the operator reacted
                 self.phase, self._onset_t, self._react_t = IDLE, None, None
         elif self.phase == EASING:
             if first is not None:           # still holding the leader arm: take hold again at once
                 self.phase = HOLDING
                 self._calm_s = 0.0
         elif self.phase == HOLDING:
-            lo, hi = self.inner_band()
-            without = self._force_n - self.env.press_stiffness_n_per_m * self.delta_m   # the base command alone
-            place_err, place_dir = self.place_error()
-            calm = (all(lo <= x <= hi for x in forces) and (lo <= without <= hi or abs(self.delta_m) < 1e-4)
-                    and (place_dir is None or (abs(place_err) <= self.cfg.place_tol_m
-                                               and abs(place_err - self.place_m) <= self.cfg.place_tol_m)))
-            self._calm_s = self._calm_s + self.dt_s if calm else 0.0
+            self._calm_s = self._calm_s + self.dt_s if self._calm(forces) else 0.0
             if self._calm_s >= self.cfg.release_hold_s - 1e-9:
                 self._ease_off()
+
+    def _force_rate(self, forces: np.ndarray, times: np.ndarray) -> float:
+        """dF/dt (N/s) the operator sees: over the period just run."""
+        return float((forces[-1] - forces[0]) / (times[-1] - times[0])) if len(forces) > 1 else 0.0
+
+    def _transient_over(self, nominal_now: bool) -> bool:
+        """While waiting: the abnormal contact was a transient (here: one step of nominal contact)."""
+        return nominal_now
+
+    def _calm(self, forces: np.ndarray) -> bool:
+        """While holding: the contact is right, and would stay right with the base command alone."""
+        lo, hi = self.inner_band()
+        without = self._force_n - self.env.press_stiffness_n_per_m * self.delta_m   # the base command alone
+        place_err, place_dir = self.place_error()
+        return bool(all(lo <= x <= hi for x in forces) and (lo <= without <= hi or abs(self.delta_m) < 1e-4)
+                    and (place_dir is None or (abs(place_err) <= self.cfg.place_tol_m
+                                               and abs(place_err - self.place_m) <= self.cfg.place_tol_m)))
 
     # ---- transitions ----------------------------------------------------------------------------------
     def _take_over(self, t: float) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world, nearest_on_path, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.sim.scene import MOUNT_STIFFNESS_N_PER_M
 from fawam.suite import WRENCH_HZ
@@ -191,7 +191,7 @@ class EraseWhiteboardExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, self.dt_s)
         x0, x1 = self.stroke_x
         # Board-frame waypoints: above the first lane, down, then boustrophedon strokes.
         path = []
@@ -203,6 +203,32 @@ class EraseWhiteboardExpert(Expert):
         self.phase = "approach"
         self.depth_m = -self.clearance_m  # negative: above the surface
         self.approach_p = None   # the approach's planned eraser point, board frame
+        self.descend_p = self.path[0]   # where the descent comes down (board frame x, y)
+
+    def on_resume(self, obs):
+        """From the eraser's place on the true board: on it (or within the clearance above it) the
+        stroke goes on from the nearest point of the path, the one the eraser is moving along, at
+        the depth the held target presses; higher up, the approach starts from where it is."""
+        origin, R = self._surface()
+        cur = R.T @ (self.env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
+        held = R.T @ (self.env.held_target()[:3] - origin)
+        heading = (R.T @ self.env.tool_velocity()[:3])[:2]
+        self.seg, self.s = nearest_on_path(self.path, cur[:2], heading)
+        if self.seg == len(self.path) - 2 and self.s >= np.linalg.norm(self.path[-1] - self.path[-2]) - 1e-9:
+            self.seg, self.s = 0, 0.0         # past the last stroke: the pattern again
+        a, b = self.path[self.seg], self.path[self.seg + 1]
+        self.descend_p = a + (b - a) * self.s / max(np.linalg.norm(b - a), 1e-9)
+        f_n = float(measured_force_world(obs) @ R[:, 2])
+        if f_n > 2.0 or cur[2] < 0.005:
+            self.phase = "stroke"
+            self.depth_m = TOOL_LEN_M - float(held[2])
+            self.press.offset_m = self.depth_m
+        elif cur[2] < 1.5 * self.clearance_m:
+            self.phase = "descend"
+            self.depth_m = TOOL_LEN_M - float(held[2])
+        else:
+            self.seg, self.s, self.descend_p = 0, 0.0, self.path[0]
+            self.approach_p = cur.copy()
 
     def _surface(self):
         g = self.geo
@@ -217,7 +243,7 @@ class EraseWhiteboardExpert(Expert):
 
     def act(self, obs):
         env = self.env
-        dt = env.dt_s
+        dt = self.dt_s
         origin, R = self._surface()
         normal = R[:, 2]
         f_n = float(measured_force_world(obs) @ normal)
@@ -231,7 +257,7 @@ class EraseWhiteboardExpert(Expert):
             # The planned point walks to above the lane's start at most 4 mm a step (12 cm/s); the
             # eraser follows it. Arrived: the plan is there and the wrist at rest near it.
             goal = np.array([target_xy[0], target_xy[1], self.clearance_m])
-            self.approach_p += np.clip(goal - self.approach_p, -0.004, 0.004)
+            self.approach_p += np.clip(goal - self.approach_p, -0.12 * dt, 0.12 * dt)
             if np.linalg.norm(self.approach_p - goal) < 1e-9 and settled_near(obs, obs["proprio"][:3] + R @ (goal - cur)):
                 self.phase = "descend"
             self.depth_m = -self.approach_p[2]
@@ -240,7 +266,7 @@ class EraseWhiteboardExpert(Expert):
             self.depth_m, touching = self.press.descend(self.depth_m, f_n, speed_m_s=0.03, touch_n=2.0)
             if touching:
                 self.phase = "stroke"
-            p = self.path[0]
+            p = self.descend_p
         else:
             self.depth_m = self.press.update(f_n, True)
             self.s += self.speed_m_s * dt

@@ -201,13 +201,33 @@ class PeelCucumberExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, self.dt_s)
         self.phase = "approach"
         self.target = obs["proprio"][:3].astype(np.float64).copy()
         self.depth_m = -self.clearance_m
         self.x = self.stroke_x[0]
         self.direction = 1.0
         self.settle_t = 0.0
+
+    def on_resume(self, obs):
+        """From the blade's place over the true cucumber: on it, the stroke goes on from where the
+        blade is, the way it is moving, at the depth the held target presses; within the clearance
+        above it, the descent comes down there; higher up, the approach starts from the held target."""
+        gap, _ = self.env.contact_gap()
+        top = self.geo["top_center"]
+        held = self.env.held_target()[:3]
+        self.target = held.copy()
+        self.x = float(np.clip(self.env.tool_point_world([0.0, 0.0, -TOOL_LEN_M])[0], *self.stroke_x))
+        v_x = float(self.env.tool_velocity()[0])
+        self.direction = -1.0 if v_x < -1e-3 or (abs(v_x) <= 1e-3 and self.x >= self.stroke_x[1]) else 1.0
+        f_n = float(measured_force_world(obs)[2])
+        if f_n > self.touch_n or gap < 0.003:
+            self.phase = "stroke"
+            self.depth_m = float(top[2] + TOOL_LEN_M - held[2])
+            self.press.offset_m = self.depth_m
+        elif gap < 1.5 * self.clearance_m:
+            self.phase = "descend"
+            self.depth_m = float(top[2] + TOOL_LEN_M - held[2])
 
     def planned_force_world(self) -> np.ndarray:
         """The force the plan expects from the cucumber on the blade (world, along the estimated +z)."""
@@ -216,7 +236,7 @@ class PeelCucumberExpert(Expert):
         return np.array([0.0, 0.0, self.force_des_n * float(np.clip(self.depth_m / self.press.nominal_m, 0.0, 1.0))])
 
     def act(self, obs):
-        dt = self.env.dt_s
+        dt = self.dt_s
         top = self.geo["top_center"]
         f_n = float(measured_force_world(obs)[2])
         if self.phase == "approach":

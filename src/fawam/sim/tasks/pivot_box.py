@@ -46,7 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, measured_force_world, settled_near
+from fawam.sim.experts import Expert, measured_force_world, per_step, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.suite import CONTROL_HZ, WRENCH_HZ
 
@@ -352,6 +352,48 @@ class PivotBoxExpert(Expert):
         self.still_t = 0.0
         self.height_trim = 0.0   # m along the end face, from the measured finger (see act)
 
+    def on_resume(self, obs):
+        """From the true box and finger: the plan's frame is the true one shifted by where the
+        finger truly sits against where the wrist pose says (the hidden grip offset, which the
+        touch on the box top would have measured), so no touch is needed. The box turned past 75
+        degrees: lift off and let it drop; turning, or at the stop with the finger on its face:
+        follow its arc from its angle now; the finger before the end face at push height: push on;
+        elsewhere (over the box, or off a box falling back): to the face. The depth (and the height trim) start where the held target is."""
+        env = self.env
+        e = env.tool_pose()[:3] + np.array([0.0, 0.0, -FINGER_DROP_M]) - env.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
+        box, edge, angle = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle()
+        held = env.held_target()[:3]
+        self.y = float(box[1])
+        self.top_z = float(box[2] + BOX_HALF[2] + e[2])
+        self.pivot = np.array([env.stop_x + e[0], edge[2] + e[2]])
+        face_x = float(edge[0] + 2 * BOX_HALF[0] + e[0])    # the end face of the box lying on its edge
+        self.start = np.array([face_x + self.r + self.clearance_m, self.pivot[1] + self.contact_height_m])
+        self.touch_x = face_x - 0.015
+        self.target = held.copy()
+        gap, _ = env.contact_gap()
+        at_face = env._finger_before_face() and gap < self.clearance_m
+        height_err = abs(env.contact_place_error()[0])
+        if angle > np.deg2rad(75.0):
+            self.phase = "release"
+        elif at_face and (angle > np.deg2rad(1.0) or edge[0] - env.stop_x < 0.004):
+            self.phase, self.theta = "pivot", float(angle)
+            self.pivot[0] = float(edge[0] + e[0])
+            d = held[[0, 2]] - np.array([0.0, FINGER_DROP_M]) - self.pivot     # (x, z) from the pivot edge
+            c, s_ = np.cos(self.theta), np.sin(self.theta)
+            reach = (d[0] + s_ * self.contact_height_m) / c                  # L + r - depth
+            self.depth = float(self.L + self.r - reach)
+            # Turned past where the place matters, keep the held height (the finger rolls along the
+            # face); before it, the height the plan wants, with the wrist's sag under load now.
+            sag = float(held[2] - env.tool_pose()[2])
+            trim = d[1] - (s_ * reach + c * self.contact_height_m) if angle > np.deg2rad(5.0) else sag
+            self.height_trim = float(np.clip(trim, -0.02, 0.02))
+        elif at_face and height_err < 0.006:
+            self.phase, self.theta = "push", 0.0
+            self.depth = float(self.pivot[0] + self.L + self.r - held[0])
+            self.height_trim = float(np.clip(held[2] - self._finger_goal()[2], -0.02, 0.02))
+        else:
+            self.phase = "approach_face"
+
     def _finger_goal(self) -> np.ndarray:
         p = self.pivot + rot_xz(self.theta, np.array([self.L + self.r - self.depth, self.contact_height_m]))
         return np.array([p[0], self.y, p[1] + FINGER_DROP_M])
@@ -365,7 +407,7 @@ class PivotBoxExpert(Expert):
     def _move_to(self, goal: np.ndarray, speed: float) -> bool:
         step = goal - self.target
         n = np.linalg.norm(step)
-        lim = speed * self.env.dt_s
+        lim = speed * self.dt_s
         self.target = goal.copy() if n <= lim else self.target + step * (lim / n)
         return n <= lim
 
@@ -382,7 +424,7 @@ class PivotBoxExpert(Expert):
         return force_des * scale * np.array([np.cos(self.theta), 0.0, np.sin(self.theta)])
 
     def act(self, obs):
-        env, dt, fb = self.env, self.env.dt_s, self.cfg.force_feedback
+        env, dt, fb = self.env, self.dt_s, self.cfg.force_feedback
         normal = np.array([np.cos(self.theta), 0.0, np.sin(self.theta)])   # end-face normal
         f_n = float(measured_force_world(obs) @ normal)
         force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
@@ -451,7 +493,7 @@ class PivotBoxExpert(Expert):
                 goal = self._finger_goal()
                 if self.phase == "push":
                     err = float(goal[2] - obs["proprio"][2])
-                    self.height_trim = float(np.clip(self.height_trim + 0.3 * err, -0.02, 0.02))
+                    self.height_trim = float(np.clip(self.height_trim + per_step(0.3, dt) * err, -0.02, 0.02))
                 self.target = goal + np.array([0.0, 0.0, self.height_trim])
         else:   # release: lift straight up, then back
             self._move_to(self.target + np.array([0.01, 0.0, 0.03]), 0.1)

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fawam.sim.env import ContactTaskEnv
-from fawam.sim.experts import Expert, PressRegulator, measured_force_world, settled_near
+from fawam.sim.experts import Expert, PressRegulator, measured_force_world, nearest_on_path, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.sim.scene import MOUNT_STIFFNESS_N_PER_M
 from fawam.suite import WRENCH_HZ, rotation_angles
@@ -245,7 +245,7 @@ class WipeVaseExpert(Expert):
 
     def on_reset(self, obs):
         env = self.env
-        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, env.dt_s)
+        self.press = PressRegulator(self.cfg, self.force_des_n, env.press_stiffness_n_per_m, self.dt_s)
         x0, x1 = self.stroke_x
         path = []
         for i, phi in enumerate(self.lanes_phi):
@@ -260,6 +260,33 @@ class WipeVaseExpert(Expert):
         self.depth_m = -self.clearance_m  # negative: above the surface
         self.settle_t = 0.0
         self.R_vase = vase_rotation(self.geo["inclination_rad"])
+
+    def on_resume(self, obs):
+        """From the sponge's place on the true vase: on it, the wipe goes on from the nearest point
+        of the lanes, the one it is moving along, at the depth the held target presses (the lanes
+        done: it lifts off); within the clearance above it, the descent comes down there; higher
+        up, the approach starts from the held target."""
+        env, r = self.env, self.geo["radius_m"]
+        center, R = self.geo["center"], self.R_vase
+        q = R.T @ (env.tool_point_world([0.0, 0.0, -TOOL_LEN_M]) - center)
+        phi = float(np.arctan2(q[1], q[2]))
+        v = R.T @ env.tool_velocity()[:3]
+        heading = np.array([v[0], v[1] * np.cos(phi) - v[2] * np.sin(phi)])     # along x, around (m/s)
+        scaled = self.path * np.array([1.0, r])                                  # [K, 2] metres
+        seg, along = nearest_on_path(scaled, np.array([q[0], r * phi]), heading)
+        self.s = float(self.seg_len[:seg].sum() + along)
+        self.pose = env.held_target().copy()
+        gap, _ = env.contact_gap()
+        x, phi_p = self._surface_point()
+        point, normal = self._wrist_pose(x, phi_p, TOOL_LEN_M)
+        depth = TOOL_LEN_M - float((self.pose[:3] - point[:3]) @ normal)
+        if self.s >= self.seg_len.sum() - 1e-9:
+            self.phase, self.depth_m = "lift", depth
+        elif float(measured_force_world(obs) @ normal) > self.touch_n or gap < 0.003:
+            self.phase, self.depth_m = "wipe", depth
+            self.press.offset_m = depth
+        elif gap < 1.5 * self.clearance_m:
+            self.phase, self.depth_m = "descend", depth
 
     def _surface_point(self) -> tuple[float, float]:
         """(x, phi) of the path at arc length s."""
@@ -292,7 +319,7 @@ class WipeVaseExpert(Expert):
         return self.force_des_n * scale * self._wrist_pose(x, phi, 0.0)[1]
 
     def act(self, obs):
-        dt = self.env.dt_s
+        dt = self.dt_s
         x, phi = self._surface_point()
         _, normal = self._wrist_pose(x, phi, 0.0)
         f_n = float(measured_force_world(obs) @ normal)

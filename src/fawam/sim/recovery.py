@@ -1,0 +1,177 @@
+"""The recovering operator: a person on the leader arm who can do the task (paper Sec. 3.3; SPEC 3).
+
+The press operator (fawam.sim.operator.InterventionOperator) only trims the base command along
+the surface normal, gently; on suite v1 it could not recover most failing Pivot and perturbed Peel
+episodes of a chunk policy (docs/results/reproduce_small_v1), and a corrector learns only
+corrections that succeed. This operator, the default for intervention data, takes over as the
+paper's does: it watches the same privileged contact state, reacts to abnormal contact after a
+human reaction delay (0.2-0.3 s, seeded), and then drives the command as the task's
+force-feedback expert would from the state it finds (fawam.sim.experts.Expert.resume: the phase,
+the place on the path and the press depth rebuilt from the true scene and the held target, so the
+first corrected command is where the base command left the robot). It holds the rest of the
+chunk and the next ones for as long as the task needs, then hands back without a jump.
+
+Abnormal contact: the press operator's kinds (over, under, lost, place), and
+
+  regress  the task's progress fell back from its best by more than `regress_frac` (Pivot Box: the
+           box falling back as the finger slides over its corner, which the force band cannot see
+           while the finger is off the end face)
+
+Holding: every 30 Hz command is the expert's (`act` on the observation now, without images).
+Handing back (tasks not in `hold_to_end`): once the force has stayed inside the band shrunk by
+`release_margin` for `release_hold_s` and the base command alone would keep it there (the force
+with the base target instead, F + K (corrected - base) . n, inside that band; the base within
+`handback_tangent_m` of the expert along the surface), the command moves from the expert's to the
+base's over `handback_s` (corrected = base + w (expert - base), w from 1 to 0 in equal steps, the
+expert still running); abnormal contact meanwhile takes hold again (w back to 1 at once would be a
+jump: it climbs back at the same rate). Tasks in `hold_to_end` (Pivot Box, measured: a handed-back
+1 Hz chunk policy jams or loses the box within the next chunk) are held to the end of the episode.
+
+Labels as for the press operator: residual = corrected - base for every command, gate 1 while the
+operator holds or hands back, 0 elsewhere (there corrected equals base bit for bit).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from fawam.sim.operator import EASING, HOLDING, IDLE, WAITING, InterventionOperator, OperatorConfig
+
+RECOVERY_KINDS = ("over", "under", "lost", "place", "regress")
+OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
+
+
+@dataclass(frozen=True)
+class RecoveryConfig(OperatorConfig):
+    # A person reads the force's trend over a tenth of a second, not one 30 Hz period (an arm's
+    # stick-slip swings that by newtons), and acts on where it will be after a reaction time: a
+    # push that will jam within 0.3 s is over already (the press operator's lookahead is 0.15 s).
+    lookahead_s: float = 0.3
+    trend_s: float = 0.1
+    transient_s: float = 0.1              # waiting: nominal contact this long means it was a transient
+    regress_frac: float = 0.05            # progress fallen back this far from its best: abnormal
+    handback_s: float = 0.5               # the expert's command fades into the base's over this
+    handback_tangent_m: float = 0.006     # ... once the base runs within this of it along the surface
+    hold_to_end: tuple[str, ...] = ("pivot_box",)
+
+    def validate(self) -> None:
+        super().validate()
+        for name in ("trend_s", "transient_s", "regress_frac", "handback_s", "handback_tangent_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"RecoveryConfig.{name} must be positive, got {v}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["delay_s"], d["hold_to_end"] = list(self.delay_s), list(self.hold_to_end)
+        d["operator"] = "recovery"
+        return d
+
+
+class RecoveryOperator(InterventionOperator):
+    """On abnormal contact, after a reaction delay, the task's privileged force-feedback expert
+    resumed from the state it finds drives the command; handed back smoothly or held to the end."""
+
+    def __init__(self, env, config: RecoveryConfig | None = None, seed: int | None = None):
+        super().__init__(env, config or RecoveryConfig(), seed=seed)
+        if not isinstance(self.cfg, RecoveryConfig):
+            raise TypeError(f"RecoveryOperator needs a RecoveryConfig, got {type(self.cfg).__name__}")
+
+    def reset(self, info: dict | None = None) -> None:
+        super().reset(info)
+        self.expert = None
+        self.weight = 0.0                  # the expert's share of the command (1 holding, fading on hand-back)
+        self._peak = 0.0
+        self._trend: deque = deque()          # (t_s, force N) of the last trend_s
+        self._nominal_s = 0.0
+        self._expert_cmd: np.ndarray | None = None
+        self._base_cmd: np.ndarray | None = None
+
+    @property
+    def holds_to_end(self) -> bool:
+        return self.env.task_name in self.cfg.hold_to_end
+
+    # ---- what the operator sees --------------------------------------------------------------------
+    def abnormal(self, force_n: float, rate_n_s: float = 0.0) -> str | None:
+        kind = super().abnormal(force_n, rate_n_s)
+        if kind is None and self._peak - float(self.env.progress()) > self.cfg.regress_frac:
+            return "regress"
+        return kind
+
+    def observe(self, info: dict) -> None:
+        self._peak = max(self._peak, float(self.env.progress()))
+        super().observe(info)
+
+    def _force_rate(self, forces: np.ndarray, times: np.ndarray) -> float:
+        """The slope of a line through the force over the last `trend_s` (N/s)."""
+        self._trend.extend(zip(times.tolist(), forces.tolist()))
+        while self._trend and self._trend[0][0] < times[-1] - self.cfg.trend_s - 1e-9:
+            self._trend.popleft()
+        if len(self._trend) < 3:
+            return super()._force_rate(forces, times)
+        t, f = np.array(self._trend).T
+        return float(np.polyfit(t - t[-1], f, 1)[0])
+
+    def _transient_over(self, nominal_now: bool) -> bool:
+        self._nominal_s = self._nominal_s + self.dt_s if nominal_now else 0.0
+        if self._nominal_s < self.cfg.transient_s - 1e-9:
+            return False
+        self._nominal_s = 0.0
+        return True
+
+    def _calm(self, forces: np.ndarray) -> bool:
+        if self.holds_to_end or self._expert_cmd is None:
+            return False
+        lo, hi = self.inner_band()
+        gap, normal = self.env.contact_gap()
+        delta = self._expert_cmd[:3] - self._base_cmd[:3]           # corrected - base (holding: w = 1)
+        with_base = self._force_n + self.env.press_stiffness_n_per_m * float(delta @ normal)
+        along = np.linalg.norm(delta - (delta @ normal) * normal)
+        return bool(all(lo <= x <= hi for x in forces) and lo <= with_base <= hi
+                    and along <= self.cfg.handback_tangent_m)
+
+    # ---- the command ---------------------------------------------------------------------------------
+    def correct(self, base_action) -> tuple[np.ndarray, int]:
+        base = np.asarray(base_action, dtype=np.float64)
+        if base.shape != (6,) or not np.all(np.isfinite(base)):
+            raise ValueError(f"base action must be a finite [6] target pose, got {base!r}")
+        t = self.env.t_s
+        if self.phase == WAITING and t >= self._react_t - 1e-9:
+            self._take_over(t)
+        if not self.engaged:
+            return base.copy(), 0
+        cmd = np.asarray(self.expert.act(self.env.state_observation()), dtype=np.float64)
+        step = self.dt_s / self.cfg.handback_s
+        self.weight = min(1.0, self.weight + step) if self.phase == HOLDING else max(0.0, self.weight - step)
+        self._expert_cmd, self._base_cmd = cmd, base
+        if self.phase == EASING and self.weight <= 0.0:
+            self._let_go(t)
+            return base.copy(), 0
+        return base + self.weight * (cmd - base), 1
+
+    # ---- transitions ----------------------------------------------------------------------------------
+    def _take_over(self, t: float) -> None:
+        from fawam.sim import make_expert
+
+        if self.expert is None or self.phase == WAITING:
+            self.expert = make_expert(self.env.task_name, self.env, mode="privileged")
+            self.expert.resume(self.env.state_observation())
+        # Taking hold from idle: the expert's command from the first step (the resumed plan starts at
+        # the held target, so that is no jump); from a hand-back under way, w climbs back.
+        self.weight = 1.0 if self.phase == WAITING else self.weight
+        self.phase = HOLDING
+        self._calm_s = self._nominal_s = 0.0
+        self.interventions.append({"onset_t_s": self._onset_t, "reaction_t_s": t, "kind": self._kind,
+                                   "delay_s": t - self._onset_t, "end_t_s": None})
+
+    def _let_go(self, t: float) -> None:
+        super()._let_go(t)
+        self.expert, self.weight = None, 0.0
+
+    def summary(self) -> dict:
+        ivs = self.interventions
+        return {"interventions": len(ivs), "kinds": {k: sum(iv["kind"] == k for iv in ivs) for k in RECOVERY_KINDS},
+                "records": [dict(iv) for iv in ivs]}
