@@ -16,6 +16,8 @@ Abnormal contact: the press operator's kinds (over, under, lost, place), and
   regress  the task's progress fell back from its best by more than `regress_frac` (Pivot Box: the
            box falling back as the finger slides over its corner, which the force band cannot see
            while the finger is off the end face)
+  lost     also past the surface by more than `near_gap_m` where the band wants no force, once the
+           task has wanted contact (Pivot Box: the finger slid over the box's top corner)
 
 Holding: every 30 Hz command is the expert's (`act` on the observation now, without images).
 Handing back (tasks not in `hold_to_end`): once the force has stayed inside the band shrunk by
@@ -85,6 +87,7 @@ class RecoveryOperator(InterventionOperator):
         self.expert = None
         self.weight = 0.0                  # the expert's share of the command (1 holding, fading on hand-back)
         self._peak = 0.0
+        self._contact_phase = False           # the task has wanted contact (its band's lower edge > 0) since the reset
         self._trend: deque = deque()          # (t_s, force N) of the last trend_s
         self._nominal_s = 0.0
         self._expert_cmd: np.ndarray | None = None
@@ -97,12 +100,17 @@ class RecoveryOperator(InterventionOperator):
     # ---- what the operator sees --------------------------------------------------------------------
     def abnormal(self, force_n: float, rate_n_s: float = 0.0) -> str | None:
         kind = super().abnormal(force_n, rate_n_s)
-        if kind is None and self._peak - float(self.env.progress()) > self.cfg.regress_frac:
+        if kind is not None:
+            return kind
+        if self._peak - float(self.env.progress()) > self.cfg.regress_frac:
             return "regress"
-        return kind
+        if self._contact_phase and self.band()[0] <= 0 and self.env.contact_gap()[0] < -self.cfg.near_gap_m:
+            return "lost"                   # past the surface once its contact phase began (Pivot: over the corner)
+        return None
 
     def observe(self, info: dict) -> None:
         self._peak = max(self._peak, float(self.env.progress()))
+        self._contact_phase |= self.band()[0] > 0
         super().observe(info)
 
     def _force_rate(self, forces: np.ndarray, times: np.ndarray) -> float:

@@ -351,6 +351,10 @@ class PivotBoxExpert(Expert):
         self.depth = -(self.start[0] - self.r - (self.pivot[0] + self.L))   # negative: short of the face
         self.still_t = 0.0
         self.height_trim = 0.0   # m along the end face, from the measured finger (see act)
+        # Resumed by the recovery operator (a person watching the scene), it sees the box reach the
+        # stop; an expert reads that off its finger coming to rest, which an arm's stick-slip can
+        # put off past the jam (measured on v1 after a chunk policy's push).
+        self.sees_box = False
 
     def on_resume(self, obs):
         """From the true box and finger: the plan's frame is the true one shifted by where the
@@ -363,6 +367,7 @@ class PivotBoxExpert(Expert):
         e = env.tool_pose()[:3] + np.array([0.0, 0.0, -FINGER_DROP_M]) - env.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
         box, edge, angle = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle()
         held = env.held_target()[:3]
+        self.sees_box = True
         self.y = float(box[1])
         self.top_z = float(box[2] + BOX_HALF[2] + e[2])
         self.pivot = np.array([env.stop_x + e[0], edge[2] + e[2]])
@@ -465,7 +470,10 @@ class PivotBoxExpert(Expert):
                 self.depth = nominal
             if self.phase == "push":
                 tool_v = env.tool_velocity()[0]
-                arrived = (f_n > 0.8 * force_des and abs(tool_v) < 0.004) if fb else self.depth >= nominal
+                if self.sees_box:   # resumed by the operator: they see the box against the stop
+                    arrived = f_n > 0.8 * force_des and env.pivot_edge()[0] - env.stop_x < 0.004
+                else:
+                    arrived = (f_n > 0.8 * force_des and abs(tool_v) < 0.004) if fb else self.depth >= nominal
                 self.still_t = self.still_t + dt if arrived else 0.0
                 if self.still_t >= 0.2:
                     if fb:   # the box sits against the stop: its pivot edge is L behind the finger
