@@ -319,6 +319,9 @@ class PivotBoxExpert(Expert):
     rate_rad_s = np.deg2rad(22.0)
     lead_max_rad = np.deg2rad(8.0)
     approach_speed_m_s = 0.12
+    # Back to the face after the finger slid off it: the box lying untouched lets the lift start
+    # within the base rule's 2 s without contact only at a brisker pace (measured, perturbed v1).
+    reapproach_speed_m_s = 0.2
     push_speed_m_s = 0.06
     late_speed_m_s = 0.01
     clearance_m = 0.02
@@ -448,11 +451,12 @@ class PivotBoxExpert(Expert):
                 self.phase = "approach_face"
         elif self.phase == "approach_face":
             above = np.array([self.start[0], self.y, max(self.start[1] + FINGER_DROP_M, self.target[2])])
-            if self._move_to(above, self.approach_speed_m_s):
+            if self._move_to(above, self.reapproach_speed_m_s if self.sees_box else self.approach_speed_m_s):
                 self.phase = "descend"
         elif self.phase == "descend":
             goal = np.array([self.start[0], self.y, self.start[1] + FINGER_DROP_M])
-            if self._move_to(goal, self.approach_speed_m_s) and settled_near(obs, goal):
+            speed = self.reapproach_speed_m_s if self.sees_box else self.approach_speed_m_s
+            if self._move_to(goal, speed) and settled_near(obs, goal):
                 self.phase = "push"
         elif self.phase in ("push", "pivot"):
             late = self.phase == "pivot" and self._box_theta(env) > self.drop_from_rad
