@@ -26,8 +26,8 @@ from fawam.presets import INTERVENTION_FIRST_SEED
 from fawam.policies.load import load_policy, policy_image_size
 from fawam.runtime import ControlLoop
 from fawam.sim import TASK_NAMES, make_env
-from fawam.sim.operator import InterventionOperator, operator_seed
-from fawam.sim.recovery import OPERATORS, RecoveryOperator
+from fawam.sim.operator import operator_seed
+from fawam.sim.recovery import OPERATORS, make_operator
 from fawam.sim.robot_io import SimRobot
 
 
@@ -61,7 +61,7 @@ def main() -> None:
         recs = []
         for seed in seeds:
             base = rollout(env, policy, seed)["status"]
-            op = (RecoveryOperator if args.operator == "recovery" else InterventionOperator)(env, seed=operator_seed(seed))
+            op = make_operator(args.operator, env, seed=operator_seed(seed))
             s = rollout(env, policy, seed, op)
             w = s["status"]
             recs.append({"seed": seed, "base": base["success"], "base_failure": base["failure_reason"],

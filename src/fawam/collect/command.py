@@ -23,6 +23,7 @@ from pathlib import Path
 from fawam.collect import demos, interventions
 from fawam.collect.demos import DEFAULT_ROOT as DEMOS_ROOT      # by name: the field `interventions` hides the module
 from fawam.collect.interventions import DEFAULT_ROOT as INTERVENTIONS_ROOT
+from fawam.sim.recovery import OPERATORS
 from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED,
                            INTERVENTION_PERTURBED_EPISODES, get_preset)
 from fawam.sim.experts import EXPERT_MODES
@@ -79,6 +80,9 @@ class InterventionOptions:
     perturbed_episodes: int | None = field(default=None, metadata=_help(
         "episodes per task under the task's perturbation after the nominal ones (default: the preset's "
         "INTERVENTION_PERTURBED_EPISODES with --preset, else 0)"))
+    operator: str = field(default="recovery", metadata=_help(
+        "the simulated operator: recovery (takes over as the force-feedback expert, fawam.sim.recovery) or "
+        "press (trims the press along the surface normal, fawam.sim.operator)", choices=OPERATORS))
 
 
 def run(cmd: CollectCommand, iv: InterventionOptions) -> int:
@@ -123,7 +127,7 @@ def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, di
         task, episodes, iv.intervention_root, policy=iv.policy, workers=cmd.workers, first_seed=first_seed,
         perturbation=cmd.perturbation, images=iv.images, image_width=cmd.image_width,
         image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair, perturbed_episodes=perturbed,
-        suite_version=cmd.suite_version))
+        suite_version=cmd.suite_version, operator=iv.operator))
 
 
 def _report(summaries: dict, cmd: CollectCommand, fmt) -> int:

@@ -9,8 +9,10 @@ The policy runs through `fawam.runtime.ControlLoop` exactly as in deployment: 12
 through the default safety layer, one chunk per second (T = 30 steps at 30 Hz), in the ideal
 simulation mode (inference is free in simulated time, so every chunk applies at its step 0). The
 operator (fawam.sim.operator) watches the true contact and corrects the commands once per 30 Hz
-step. The policy is a FawamPolicy checkpoint directory, or `scripted:<mode>` (fawam.policies.load;
-`scripted:noisy` by default). Episode i of a task uses env seed first_seed + i (default first
+step: by default the recovering operator (fawam.sim.recovery: it takes over as the task's
+force-feedback expert), `operator="press"` the one that trims the press along the normal
+(fawam.sim.operator). The policy is a FawamPolicy checkpoint directory, or `scripted:<mode>`
+(fawam.policies.load; `scripted:noisy` by default). Episode i of a task uses env seed first_seed + i (default first
 seed fawam.presets.INTERVENTION_FIRST_SEED = 500000, far from the demonstrations' 0.. and the
 evaluation's 1000000..) and goes to root/<task>/episode_<i>/ (default root data/interventions,
 never the demonstrations' store). `--preset` sets presets.INTERVENTION_EPISODES per task (small
@@ -168,6 +170,7 @@ class InterventionJob:
     image_height: int
     provenance: dict
     suite_version: str = DEFAULT_SUITE_VERSION
+    operator: str = "recovery"  # fawam.sim.recovery.OPERATORS
 
     def perturbed(self, index: int) -> bool:
         return self.perturbed_from is not None and index >= self.perturbed_from
@@ -180,7 +183,8 @@ class InterventionJob:
 
     def expected_meta(self, index: int) -> dict:
         return {"kind": "intervention", "seed": self.first_seed + index, "policy": self.policy,
-                "perturbation": self.perturbed(index), "suite_version": self.suite_version}
+                "perturbation": self.perturbed(index), "suite_version": self.suite_version,
+                "operator_kind": self.operator}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {"policy": self.policy,
@@ -196,13 +200,14 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     from fawam.data.store import write_episode
     from fawam.policies.load import load_policy, policy_chunk_len
     from fawam.runtime import RuntimeConfig
-    from fawam.sim.operator import InterventionOperator, OperatorConfig, operator_seed
+    from fawam.sim.operator import operator_seed
+    from fawam.sim.recovery import make_operator
 
     seed = job.first_seed + index
     t0 = time.perf_counter()
-    op_cfg = OperatorConfig()
-    operator = InterventionOperator(env, op_cfg, seed=operator_seed(seed))
-    meta = {"task": job.task, "kind": "intervention", "policy": job.policy,
+    operator = make_operator(job.operator, env, seed=operator_seed(seed))
+    op_cfg = operator.cfg
+    meta = {"task": job.task, "kind": "intervention", "policy": job.policy, "operator_kind": job.operator,
             "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
             "operator": {"config": op_cfg.to_dict(), "seed": operator_seed(seed)}}
     # The loop asks for a chunk once the last one is spent (1 s at the paper's 30 actions; a
@@ -227,7 +232,8 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
                           policy: str = "scripted:noisy", workers: int = 1, first_seed: int = INTERVENTION_FIRST_SEED,
                           perturbation: bool = False, images: bool | None = None, image_width: int = 128,
                           image_height: int = 96, progress: bool = True, repair: bool = False,
-                          perturbed_episodes: int = 0, suite_version: str | None = None) -> dict:
+                          perturbed_episodes: int = 0, suite_version: str | None = None,
+                          operator: str = "recovery") -> dict:
     """Collect intervention episodes 0..episodes + perturbed_episodes - 1 of `task` under `root`,
     skipping complete ones (`repair`: damaged ones are removed and collected again): the first
     `episodes` under nominal conditions (all perturbed with `perturbation`), the
@@ -239,8 +245,12 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
     from fawam.policies.load import parse_policy_spec, policy_image_size, policy_suite_version
     from fawam.sim import TASKS
 
+    from fawam.sim.recovery import OPERATORS
+
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; valid: {list(TASKS)}")
+    if operator not in OPERATORS:
+        raise ValueError(f"unknown operator {operator!r}; valid: {list(OPERATORS)}")
     if parse_policy_spec(policy)[0] == "checkpoint":
         image_width, image_height = policy_image_size(policy)       # or the error of a missing checkpoint
         if images is False:
@@ -255,7 +265,7 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
                          f"not on {suite_version}")
     perturbed_from = 0 if perturbation else (episodes if perturbed_episodes else None)
     job = InterventionJob(task, str(root), policy, first_seed, perturbed_from, bool(images), image_width,
-                          image_height, provenance(), suite_version)
+                          image_height, provenance(), suite_version, operator)
     return collect_episodes(job, episodes + perturbed_episodes, workers, progress=progress,
                             desc=f"{task} interventions", fmt=format_summary, repair=repair)
 

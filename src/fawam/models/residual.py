@@ -5,8 +5,12 @@
 
 A dual-head MLP: two shared hidden layers of 256 with GELU and dropout 0.1, a residual head over
 H_r steps and a gate head (a logit; sigmoid at inference). c_t comes from the world action
-model's force encoder, frozen (it is held here, never trained, always in eval mode). The
-residual-only ablation ("Res" of Table 2) reads c_t, the base actions and proprio only.
+model's force encoder, frozen (it is held here, never trained, always in eval mode). A base
+policy without one (a scripted chunk policy, a VLA baseline) gives the corrector its own encoder
+of the same shape, trained with it from the intervention data (`train_encoder`): the wrench
+window is the corrector's only view of contact, and a randomly initialised frozen encoder is a
+fixed random projection of it. The residual-only ablation ("Res" of Table 2) reads c_t, the base
+actions and proprio only.
 
 Choices the paper leaves open (SPEC 5), made here and saved in every checkpoint's config:
 
@@ -64,6 +68,7 @@ class ResidualConfig:
     action_dim: int = 6
     wrench_dim: int = 6
     force: ForceEncoderConfig = field(default_factory=ForceEncoderConfig)
+    train_encoder: bool = False   # the encoder is the corrector's own, trained with it (no stage-2 encoder)
 
     def validate(self) -> None:
         if self.variant not in VARIANTS:
@@ -128,7 +133,9 @@ class ResidualCorrector(nn.Module):
             force_encoder = ForceEncoder(c.force)      # fresh (no stage-2 encoder yet): frozen at its init
         elif force_encoder.config != c.force:
             raise ValueError(f"force encoder config {force_encoder.config} differs from the corrector's {c.force}")
-        self.force_encoder = force_encoder.requires_grad_(False).eval()
+        self.force_encoder = force_encoder.requires_grad_(c.train_encoder)
+        if not c.train_encoder:
+            self.force_encoder.eval()
         self.trunk = nn.Sequential(
             nn.Linear(c.input_dim, c.hidden_dim), nn.GELU(), nn.Dropout(c.dropout),
             nn.Linear(c.hidden_dim, c.hidden_dim), nn.GELU(), nn.Dropout(c.dropout),
@@ -146,16 +153,19 @@ class ResidualCorrector(nn.Module):
 
     def train(self, mode: bool = True):
         super().train(mode)
-        self.force_encoder.eval()          # frozen: stays in eval whatever the trainer asks
+        if not self.config.train_encoder:
+            self.force_encoder.eval()      # frozen: stays in eval whatever the trainer asks
         return self
 
     def trainable_parameters(self):
-        return [p for n, p in self.named_parameters() if not n.startswith("force_encoder.")]
+        return [p for n, p in self.named_parameters()
+                if self.config.train_encoder or not n.startswith("force_encoder.")]
 
     def encode(self, wrench_window: torch.Tensor) -> torch.Tensor:
-        """c_t [B, D_c] from the normalised filtered window [B, H_f, 6]; never carries gradient."""
+        """c_t [B, D_c] from the normalised filtered window [B, H_f, 6]; carries gradient only
+        into the corrector's own encoder."""
         _check("wrench_window", wrench_window, (self.config.force.window, self.config.wrench_dim))
-        with torch.no_grad():
+        with torch.set_grad_enabled(self.config.train_encoder and torch.is_grad_enabled()):
             return self.force_encoder(wrench_window)
 
     def forward(self, proprio, base_delta, wrench_window=None, pred_wrench=None, wrench_error=None, c_t=None):

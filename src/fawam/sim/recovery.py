@@ -20,6 +20,8 @@ Abnormal contact: the press operator's kinds (over, under, lost, place), and
            task has wanted contact (Pivot Box: the finger slid over the box's top corner)
 
 Holding: every 30 Hz command is the expert's (`act` on the observation now, without images).
+Where the task slips away even so (lost or regress for a reaction time while holding: the finger
+slid off the box), the operator starts the expert again from the state it finds then.
 Handing back (tasks not in `hold_to_end`): once the force has stayed inside the band shrunk by
 `release_margin` for `release_hold_s` and the base command alone would keep it there (the force
 with the base target instead, F + K (corrected - base) . n, inside that band; the base within
@@ -90,6 +92,8 @@ class RecoveryOperator(InterventionOperator):
         self._contact_phase = False           # the task has wanted contact (its band's lower edge > 0) since the reset
         self._trend: deque = deque()          # (t_s, force N) of the last trend_s
         self._nominal_s = 0.0
+        self._replan_t: float | None = None
+        self.replans: list[dict] = []         # holding, the expert resumed again from the state now
         self._expert_cmd: np.ndarray | None = None
         self._base_cmd: np.ndarray | None = None
 
@@ -112,6 +116,20 @@ class RecoveryOperator(InterventionOperator):
         self._peak = max(self._peak, float(self.env.progress()))
         self._contact_phase |= self.band()[0] > 0
         super().observe(info)
+        if self.phase != HOLDING or self.expert is None:
+            return
+        # Holding, and the task is slipping away even so (the finger off the box, the box falling
+        # back): after a reaction time the operator starts again from what they see now.
+        kind = self.abnormal(self._force_n, 0.0)
+        if kind not in ("lost", "regress"):
+            self._replan_t = None
+        elif self._replan_t is None:
+            self._replan_t = self.env.t_s + float(self.rng.uniform(*self.cfg.delay_s))
+        elif self.env.t_s >= self._replan_t - 1e-9:
+            self.expert.resume(self.env.state_observation())
+            self._peak = float(self.env.progress())
+            self._replan_t = None
+            self.replans.append({"t_s": float(self.env.t_s), "kind": kind})
 
     def _force_rate(self, forces: np.ndarray, times: np.ndarray) -> float:
         """The slope of a line through the force over the last `trend_s` (N/s)."""
@@ -182,4 +200,13 @@ class RecoveryOperator(InterventionOperator):
     def summary(self) -> dict:
         ivs = self.interventions
         return {"interventions": len(ivs), "kinds": {k: sum(iv["kind"] == k for iv in ivs) for k in RECOVERY_KINDS},
-                "records": [dict(iv) for iv in ivs]}
+                "records": [dict(iv) for iv in ivs], "replans": [dict(r) for r in self.replans]}
+
+
+def make_operator(name: str, env, seed: int | None = None):
+    """The simulated operator called `name` (OPERATORS) for `env`, with its default config."""
+    if name == "recovery":
+        return RecoveryOperator(env, seed=seed)
+    if name == "press":
+        return InterventionOperator(env, OperatorConfig(), seed=seed)
+    raise ValueError(f"unknown operator {name!r}; valid: {list(OPERATORS)}")

@@ -66,8 +66,8 @@ class TrainCommand:
     variant: Literal["full", "res_only"] = field(default="full", metadata=_help(
         "stage 3: full (the paper's inputs) or res_only (c_t, base actions, proprio: Table 2's 'Res')"))
     force_encoder: str | None = field(default=None, metadata=_help(
-        "stage 3: the stage-2 checkpoint whose frozen encoder gives c_t, or 'fresh' "
-        "(default <out>/action/final if it exists, else fresh)"))
+        "stage 3: the stage-2 checkpoint whose frozen encoder gives c_t, 'own' (an encoder trained with "
+        "the corrector) or 'fresh' (a random frozen one); default <out>/action/final if it exists, else own"))
     resume: Literal["auto", "never"] = field(default="auto", metadata=_help(
         "auto: continue from the run's last checkpoint if any; never: refuse an existing run"))
     threads: int | None = field(default=None, metadata=_help(

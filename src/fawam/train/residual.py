@@ -25,8 +25,11 @@ sample before training (it cannot change), which is what makes 500 epochs afford
 
 The force encoder comes from a stage-2 checkpoint (`--force-encoder runs/small/action/final`: the
 module under its `action.force_encoder` prefix, and its `wrench` statistics, the encoder's input
-normalisation); without one a freshly initialised encoder is frozen instead (until the world
-model is trained).
+normalisation). A base without one (a scripted chunk policy; `--force-encoder own`, the default
+where <out>/action/final does not exist) gets the corrector's own encoder, trained with it
+(fawam.models.residual: `train_encoder`); then c_t is computed per batch from the normalised
+windows instead of once. `--force-encoder fresh` freezes a randomly initialised one (Table 2's
+"Res" row, which must not see FAWAM's trained encoder).
 
 Run directory: the trainer's (run.json, metrics.csv, checkpoints/step_NNNNNNN/, checkpoints/latest,
 final/ with the module "corrector"); metrics.csv has the epoch means of loss, mse and bce and,
@@ -63,6 +66,7 @@ from fawam.train.trainer import run_stage
 
 STAGE = "residual"
 ENCODER_PREFIX = "action.force_encoder"      # where a stage-2 checkpoint keeps Enc_f
+OWN = "own"                                   # --force-encoder own: the corrector trains its own encoder
 TAU_REPORT = RuntimeConfig.tau               # gate metrics at the paper's threshold (the runtime's default)
 VAL_KEYS = ("val_loss", "val_mse", "val_bce", "val_gate_acc", "val_gate_precision", "val_gate_recall")
 
@@ -199,14 +203,19 @@ def fit_normalizer(s: Samples, config: ResidualConfig, wrench_stats: Stats | Non
 
 def normalized_tensors(s: Samples, n: Normalizer, config: ResidualConfig, encoder: ForceEncoder,
                        batch: int = 4096) -> dict[str, torch.Tensor]:
-    """The network's inputs for every sample, normalised, with c_t precomputed by the frozen encoder."""
+    """The network's inputs for every sample, normalised, with c_t precomputed by a frozen encoder
+    (the normalised wrench windows instead where the encoder trains with the corrector)."""
     f32 = lambda x: torch.as_tensor(np.asarray(x, np.float32))  # noqa: E731
-    c_t = []
-    with torch.no_grad():
-        w = f32(n.normalize("wrench", s.wrench_window))
-        for i in range(0, len(w), batch):
-            c_t.append(encoder.eval()(w[i:i + batch]))
-    out = {"c_t": torch.cat(c_t) if c_t else torch.zeros(0, config.force.out_dim),
+    w = f32(n.normalize("wrench", s.wrench_window))
+    if config.train_encoder:
+        first = {"wrench_window": w}
+    else:
+        c_t = []
+        with torch.no_grad():
+            for i in range(0, len(w), batch):
+                c_t.append(encoder.eval()(w[i:i + batch]))
+        first = {"c_t": torch.cat(c_t) if c_t else torch.zeros(0, config.force.out_dim)}
+    out = {**first,
            "proprio": f32(n.normalize("proprio", s.proprio)),
            "base_delta": f32(n.normalize("base_delta", s.base_actions - s.proprio[:, None, :6])),
            "residual": f32(n.normalize("residual", s.residual)) * f32(s.mask)[..., None],
@@ -220,12 +229,15 @@ def normalized_tensors(s: Samples, n: Normalizer, config: ResidualConfig, encode
 # ---- the force encoder -----------------------------------------------------------------------------
 
 def load_force_encoder(source, default_config: ForceEncoderConfig) -> tuple[ForceEncoder, Stats | None, dict]:
-    """(frozen encoder, its wrench statistics or None, provenance) from a stage-2 checkpoint
-    directory, or a fresh one for source None / "fresh"."""
-    if source in (None, "", "fresh"):
+    """(encoder, its wrench statistics or None, provenance) from a stage-2 checkpoint directory
+    (frozen), a fresh frozen one for source None / "fresh", or a fresh one to train with the
+    corrector for "own"."""
+    if source in (None, "", "fresh", OWN):
         torch.manual_seed(0)             # a fresh encoder is the same one every time (seeded init)
         enc = ForceEncoder(default_config)
-        return enc.requires_grad_(False).eval(), None, {"source": "fresh", "weights": weights_id(enc.state_dict())}
+        name = OWN if source == OWN else "fresh"
+        enc = enc if name == OWN else enc.requires_grad_(False).eval()
+        return enc, None, {"source": name, "weights": weights_id(enc.state_dict())}
     directory = Path(source)
     config = read_config(directory)
     try:
@@ -260,8 +272,8 @@ class CorrectorTrain(nn.Module):
 
 def _outputs(model: ResidualCorrector, b: dict) -> tuple[torch.Tensor, torch.Tensor]:
     """(residual [B, H_r, 6], gate logit [B]) of a batch of precomputed, normalised inputs."""
-    return model(b["proprio"], b["base_delta"], pred_wrench=b.get("pred_wrench"),
-                 wrench_error=b.get("wrench_error"), c_t=b["c_t"])
+    return model(b["proprio"], b["base_delta"], wrench_window=b.get("wrench_window"), pred_wrench=b.get("pred_wrench"),
+                 wrench_error=b.get("wrench_error"), c_t=b.get("c_t"))
 
 
 @torch.no_grad()
@@ -308,6 +320,7 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
         encoder, wrench_stats, enc_info = load_force_encoder(force_encoder, mc.force)
     if encoder.config != mc.force:
         mc.force = encoder.config            # the encoder decides c_t's size
+    mc.train_encoder = enc_info["source"] == OWN
     skipped: list = []
     train_s, held_s = load_samples(data_root, mc, tasks, tc.heldout_every, skipped)
     n_held = len(held_s.episodes) if held_s else 0
@@ -323,7 +336,7 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
               "norm_names": list(norm_names(mc))}
     torch.manual_seed(tc.seed)
     model = ResidualCorrector(mc, encoder)
-    # c_t is computed once per sample: the encoder is frozen, so it cannot change during training.
+    # c_t is computed once per sample where the encoder is frozen: it cannot change during training.
     train_data = TensorSet(normalized_tensors(train_s, normalizer, mc, encoder))
     val = normalized_tensors(held_s, normalizer, mc, encoder) if held_s else None
     batches = BalancedBatches(train_s.gate, tc.per_class, tc.seed, tc.max_steps_per_epoch)
@@ -342,15 +355,16 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
 def residual_run_stage(opts, progress=None) -> Stage:
     """Stage 3 as `fawam train --stage residual` asks for it (fawam.train.stages.RunOptions): the
     preset's force encoder sizes and epochs, `opts.overrides` ResidualTrainConfig fields, the
-    encoder of <out>/action/final unless `opts.force_encoder` names one ("fresh": a new frozen one)."""
+    encoder of <out>/action/final unless `opts.force_encoder` names one ("fresh": a new frozen one,
+    "own": one trained with the corrector, the default where <out>/action/final does not exist)."""
     from fawam.presets import RESIDUAL_EPOCHS, get_preset, model_preset
 
     encoder = opts.force_encoder
     if encoder is None:
         default = Path(opts.out) / "action" / "final"
-        encoder = str(default) if (default / "config.json").is_file() else "fresh"
-    if encoder == "fresh":
-        print("fawam train --stage residual: no stage-2 checkpoint; c_t comes from a fresh frozen force encoder",
+        encoder = str(default) if (default / "config.json").is_file() else OWN
+    if encoder == OWN:
+        print("fawam train --stage residual: no stage-2 encoder; the corrector trains its own force encoder",
               file=sys.stderr)
     mc = ResidualConfig(variant=opts.variant, force=model_preset(opts.preset).action.force)
     tc = ResidualTrainConfig(**{"epochs": get_preset(RESIDUAL_EPOCHS, opts.preset), **opts.overrides})

@@ -192,7 +192,7 @@ class RunOptions:
     overrides: dict = field(default_factory=dict)   # StageConfig field -> value (stage 3: ResidualTrainConfig's)
     intervention_data: tuple = ("data/interventions",)   # stage 3: its episode store(s)
     variant: str = "full"             # stage 3: the corrector's input set (ResidualConfig.variant)
-    force_encoder: str | None = None  # stage 3: a stage-2 checkpoint or "fresh" (default: <out>/action/final)
+    force_encoder: str | None = None  # stage 3: a stage-2 checkpoint, "own" or "fresh" (default: <out>/action/final, else own)
 
     @property
     def run_dir(self) -> Path:

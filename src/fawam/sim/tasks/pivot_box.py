@@ -329,6 +329,7 @@ class PivotBoxExpert(Expert):
     touch_speed_m_s = 0.03
     drop_from_rad = np.deg2rad(50.0)
     drop_n = 3.0           # past drop_from_rad, a normal force below this: the box has dropped
+    stood_rad = np.deg2rad(75.0)     # resumed by the operator: the box seen this far up has stood
 
     def estimate(self, geo):
         est = dict(geo)
@@ -362,8 +363,8 @@ class PivotBoxExpert(Expert):
     def on_resume(self, obs):
         """From the true box and finger: the plan's frame is the true one shifted by where the
         finger truly sits against where the wrist pose says (the hidden grip offset, which the
-        touch on the box top would have measured), so no touch is needed. The box turned past 75
-        degrees: lift off and let it drop; turning, or at the stop with the finger on its face:
+        touch on the box top would have measured), so no touch is needed. The box turned past
+        `stood_rad`: lift off and let it drop; turning, or at the stop with the finger on its face:
         follow its arc from its angle now; the finger before the end face at push height: push on;
         elsewhere (over the box, or off a box falling back): to the face. The depth (and the height trim) start where the held target is."""
         env = self.env
@@ -381,7 +382,7 @@ class PivotBoxExpert(Expert):
         gap, _ = env.contact_gap()
         at_face = env._finger_before_face() and gap < self.clearance_m
         height_err = abs(env.contact_place_error()[0])
-        if angle > np.deg2rad(75.0):
+        if angle > self.stood_rad:
             self.phase = "release"
         elif at_face and (angle > np.deg2rad(1.0) or edge[0] - env.stop_x < 0.004):
             self.phase, self.theta = "pivot", float(angle)
@@ -493,6 +494,8 @@ class PivotBoxExpert(Expert):
                     ahead_ok = self.theta < box_theta + self.lead_max_rad and box_theta < self.balance_rad
                     if late and f_n < self.drop_n:   # the box left the finger: it dropped past balance
                         self.phase = "release"
+                    if self.sees_box and env.box_angle() > self.stood_rad:   # the operator sees it stand
+                        self.phase = "release"
                 elif self.theta >= self.release_rad:
                     self.phase = "release"
                 if ahead_ok:
@@ -503,7 +506,8 @@ class PivotBoxExpert(Expert):
                 # its target in a 15 N push (v1), and a finger that climbs the end face rides over
                 # the box's top. The trim is then kept while the box pivots.
                 goal = self._finger_goal()
-                if self.phase == "push":
+                # Resumed by the operator, the height is held until the box turns (they see it).
+                if self.phase == "push" or (self.sees_box and env.box_angle() < PLACE_UNTIL_RAD):
                     err = float(goal[2] - obs["proprio"][2])
                     self.height_trim = float(np.clip(self.height_trim + per_step(0.3, dt) * err, -0.02, 0.02))
                 self.target = goal + np.array([0.0, 0.0, self.height_trim])
