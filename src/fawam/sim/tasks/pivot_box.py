@@ -34,9 +34,7 @@ gravity needs, so a depth error shows up as where the finger sits on the end fac
 2000 N/m impedance (where these were measured; 600 N/m now, see fawam.sim.robot), pushing
 from 4.5 mm too far out, or 4.5 mm too high (finger over the top corner), the finger slides
 off the face and the box falls back; from 4.5 mm too deep, or 7.5 mm too low, the push exceeds
-17 N for 0.3 s (jammed). The force-regulated expert touches the box top to find its height,
-regulates the push to 15 N, measures the pivot edge from its own pose when the box meets the
-stop, eases to 6 N past 40 degrees and feels the box drop past balance before letting go.
+17 N for 0.3 s (jammed). The force-regulated expert: see PivotBoxExpert.
 Perturbation: at a seeded time (1.5-4 s) a hand shoves the box sideways by about 2-3 cm: a stiff
 spring-damper on the box (xfrc_applied) pulls it along a smooth 0.5 s path, then lets go.
 """
@@ -249,10 +247,9 @@ class PivotBoxEnv(ContactTaskEnv):
     # box angle (the expert's own angle estimate, read off its finger, lags the box by ~8 degrees:
     # it eases at its 40), and want no push at all past 60 degrees, where the box must drop over
     # on its own. The band's edges move with that easing, so that the privileged expert's nominal
-    # episode is never abnormal for longer than a reaction time. While the box still
-    # lies and the finger is over it (above its top face, or behind the end face's plane: the
-    # expert's touch on the box top), no push on the end face is wanted yet (lower edge 0): that
-    # is the approach, not lost contact.
+    # episode is never abnormal for longer than a reaction time. While the box still lies and the
+    # finger is over it (above its top face, or behind the end face's plane: the expert's touch on
+    # the box top), no push on the end face is wanted yet (lower edge 0): the approach, not lost contact.
     @property
     def force_band_n(self) -> tuple[float, float]:
         a = self.box_angle()
@@ -319,9 +316,7 @@ class PivotBoxExpert(Expert):
     rate_rad_s = np.deg2rad(22.0)
     lead_max_rad = np.deg2rad(8.0)
     approach_speed_m_s = 0.12
-    # Back to the face after the finger slid off it: the box lying untouched lets the lift start
-    # within the base rule's 2 s without contact only at a brisker pace (measured, perturbed v1).
-    reapproach_speed_m_s = 0.2
+    reapproach_speed_m_s = 0.2       # resumed: back at the face within the 2 s no-contact rule (measured, v1)
     push_speed_m_s = 0.06
     late_speed_m_s = 0.01
     clearance_m = 0.02
@@ -355,33 +350,26 @@ class PivotBoxExpert(Expert):
         self.depth = -(self.start[0] - self.r - (self.pivot[0] + self.L))   # negative: short of the face
         self.still_t = 0.0
         self.height_trim = 0.0   # m along the end face, from the measured finger (see act)
-        # Resumed by the recovery operator (a person watching the scene), it sees the box reach the
-        # stop; an expert reads that off its finger coming to rest, which an arm's stick-slip can
-        # put off past the jam (measured on v1 after a chunk policy's push).
+        # Resumed by the recovery operator (a person watching), it sees the box: at the stop (the
+        # finger's coming to rest says it late under an arm's stick-slip), standing, its height.
         self.sees_box = False
 
     def on_resume(self, obs):
-        """From the true box and finger: the plan's frame is the true one shifted by where the
-        finger truly sits against where the wrist pose says (the hidden grip offset, which the
-        touch on the box top would have measured), so no touch is needed. The box turned past
-        `stood_rad`: lift off and let it drop; turning, or at the stop with the finger on its face:
-        follow its arc from its angle now; the finger before the end face at push height: push on;
-        elsewhere (over the box, or off a box falling back): to the face. The depth (and the height trim) start where the held target is."""
-        env = self.env
-        e = env.tool_pose()[:3] + np.array([0.0, 0.0, -FINGER_DROP_M]) - env.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
-        box, edge, angle = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle()
-        held = env.held_target()[:3]
-        self.sees_box = True
-        self.y = float(box[1])
+        """The plan's frame is the true one shifted by where the finger truly sits against where
+        the wrist pose says (the hidden grip offset, which the touch on the box top measures). The
+        box past `stood_rad`: lift off; turning, or at the stop with the finger on its face: follow
+        its arc from its angle now; the finger at the face at push height: push on; elsewhere
+        (over the box, off a box falling back): to the face. Depth and trim start at the held target."""
+        env, finger = self.env, np.array([0.0, 0.0, -FINGER_DROP_M])
+        e = env.tool_pose()[:3] + finger - env.tool_point_world(finger)
+        box, edge, angle, held = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle(), env.held_target()[:3]
+        self.sees_box, self.y, self.target = True, float(box[1]), held.copy()
         self.top_z = float(box[2] + BOX_HALF[2] + e[2])
         self.pivot = np.array([env.stop_x + e[0], edge[2] + e[2]])
         face_x = float(edge[0] + 2 * BOX_HALF[0] + e[0])    # the end face of the box lying on its edge
         self.start = np.array([face_x + self.r + self.clearance_m, self.pivot[1] + self.contact_height_m])
         self.touch_x = face_x - 0.015
-        self.target = held.copy()
-        gap, _ = env.contact_gap()
-        at_face = env._finger_before_face() and gap < self.clearance_m
-        height_err = abs(env.contact_place_error()[0])
+        at_face = env._finger_before_face() and env.contact_gap()[0] < self.clearance_m
         if angle > self.stood_rad:
             self.phase = "release"
         elif at_face and (angle > np.deg2rad(1.0) or edge[0] - env.stop_x < 0.004):
@@ -391,12 +379,11 @@ class PivotBoxExpert(Expert):
             c, s_ = np.cos(self.theta), np.sin(self.theta)
             reach = (d[0] + s_ * self.contact_height_m) / c                  # L + r - depth
             self.depth = float(self.L + self.r - reach)
-            # Turned past where the place matters, keep the held height (the finger rolls along the
-            # face); before it, the height the plan wants, with the wrist's sag under load now.
-            sag = float(held[2] - env.tool_pose()[2])
-            trim = d[1] - (s_ * reach + c * self.contact_height_m) if angle > np.deg2rad(5.0) else sag
+            # Turned past where the place matters: the held height (the finger rolls along the face);
+            # before it, the planned height with the wrist's sag under load now.
+            trim = d[1] - (s_ * reach + c * self.contact_height_m) if angle > PLACE_UNTIL_RAD else held[2] - env.tool_pose()[2]
             self.height_trim = float(np.clip(trim, -0.02, 0.02))
-        elif at_face and height_err < 0.006:
+        elif at_face and abs(env.contact_place_error()[0]) < 0.006:
             self.phase, self.theta = "push", 0.0
             self.depth = float(self.pivot[0] + self.L + self.r - held[0])
             self.height_trim = float(np.clip(held[2] - self._finger_goal()[2], -0.02, 0.02))
@@ -456,8 +443,8 @@ class PivotBoxExpert(Expert):
                 self.phase = "descend"
         elif self.phase == "descend":
             goal = np.array([self.start[0], self.y, self.start[1] + FINGER_DROP_M])
-            speed = self.reapproach_speed_m_s if self.sees_box else self.approach_speed_m_s
-            if self._move_to(goal, speed) and settled_near(obs, goal):
+            if self._move_to(goal, self.reapproach_speed_m_s if self.sees_box else self.approach_speed_m_s) \
+                    and settled_near(obs, goal):
                 self.phase = "push"
         elif self.phase in ("push", "pivot"):
             late = self.phase == "pivot" and self._box_theta(env) > self.drop_from_rad
@@ -469,10 +456,8 @@ class PivotBoxExpert(Expert):
                 self.depth += float(np.clip(rate, -self.push_speed_m_s, lim)) * dt
             elif fb:   # not touching yet: advance until the finger feels the box
                 self.depth += self.push_speed_m_s * dt
-            elif self.phase == "push":
-                self.depth = min(self.depth + self.push_speed_m_s * dt, nominal)
             else:
-                self.depth = nominal
+                self.depth = min(self.depth + self.push_speed_m_s * dt, nominal) if self.phase == "push" else nominal
             if self.phase == "push":
                 tool_v = env.tool_velocity()[0]
                 if self.sees_box:   # resumed by the operator: they see the box against the stop
@@ -492,9 +477,8 @@ class PivotBoxExpert(Expert):
                     box_theta = self._box_theta(env)
                     # Near balance stop following and let the gentle push tip the box over.
                     ahead_ok = self.theta < box_theta + self.lead_max_rad and box_theta < self.balance_rad
-                    if late and f_n < self.drop_n:   # the box left the finger: it dropped past balance
-                        self.phase = "release"
-                    if self.sees_box and env.box_angle() > self.stood_rad:   # the operator sees it stand
+                    # The box left the finger (it dropped past balance), or the operator sees it stand:
+                    if (late and f_n < self.drop_n) or (self.sees_box and env.box_angle() > self.stood_rad):
                         self.phase = "release"
                 elif self.theta >= self.release_rad:
                     self.phase = "release"
