@@ -30,8 +30,9 @@ is sent and the robot keeps the target it holds). The rules, in priority order:
                                           (translation norm) and `max_step_rot_rad` (norm of the
                                           angle change) per tick, keeping the direction.
 
-Plus `cap_residual`: each residual step's translation norm <= max_residual_trans_m and rotation
-norm <= max_residual_rot_rad, and `check_chunk` / `check_residual`, which reject policy and
+Plus `cap_residual`: each residual step's translation norm <= max_residual_trans_m (its part
+along the measured contact force, a retreat from the contact, <= max_residual_retreat_m where
+the filtered force is at least retreat_min_force_n) and rotation norm <= max_residual_rot_rad, and `check_chunk` / `check_residual`, which reject policy and
 corrector outputs that are not finite arrays of the right shape.
 
 Holds and clips are logged when they start (`safety`) and end (`safety_clear`); every wrench
@@ -68,6 +69,11 @@ class SafetyConfig:
     recover_step_m: float = 0.0005       # ... to this per tick (0.06 m/s)
     stale_wrench_s: float = 0.05         # no new sample for this long -> hold
     max_residual_trans_m: float = 0.066  # per residual step: 6.6 cm = 40 N at the suite's 600 N/m stiffness
+    # ... except its part along the measured contact force (backing off the contact, which only
+    # lowers that force), up to this: the recovering operator's Pivot corrections back the target
+    # out of the box by up to 14 cm (p99) where a chunk policy's lies deep inside it.
+    max_residual_retreat_m: float = 0.15
+    retreat_min_force_n: float = 2.0      # ... where the filtered force says there is a contact
     max_residual_rot_rad: float = 0.1
     workspace_lo: tuple | None = None    # None: the robot's own bounds
     workspace_hi: tuple | None = None
@@ -222,13 +228,30 @@ class SafetyLayer:
 
     # ---- residual cap ------------------------------------------------------------------------
     def cap_residual(self, residual: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Scale each step's translation and rotation parts to the caps; (capped, whether any was)."""
+        """Scale each step's translation and rotation parts to the caps; (capped, whether any was).
+        In contact, a translation's part along the measured force (environment on tool: away from
+        the surface) has its own, larger cap; the rest keeps the push cap."""
+        c = self.config
         out, any_capped = residual.copy(), False
+        away = self._contact_direction()
         for j in range(len(out)):
-            out[j, :3], a = _limit_norm(out[j, :3], self.config.max_residual_trans_m)
-            out[j, 3:], b = _limit_norm(out[j, 3:], self.config.max_residual_rot_rad)
-            any_capped |= a or b
+            t = out[j, :3]
+            back = max(float(t @ away), 0.0) if away is not None else 0.0
+            rest, a = _limit_norm(t - back * away if back > 0 else t, c.max_residual_trans_m)
+            out[j, :3] = rest + min(back, c.max_residual_retreat_m) * away if back > 0 else rest
+            out[j, 3:], b = _limit_norm(out[j, 3:], c.max_residual_rot_rad)
+            any_capped |= a or b or back > c.max_residual_retreat_m
         return out, any_capped
+
+    def _contact_direction(self) -> np.ndarray | None:
+        """Unit direction (world) of the newest filtered force, environment on tool; None below
+        retreat_min_force_n (no contact to back off from)."""
+        s = self.sample
+        if s is None:
+            return None
+        f = rotation_matrix(s.proprio[3:6]) @ np.asarray(s.wrench_filtered[:3], dtype=np.float64)
+        n = float(np.linalg.norm(f))
+        return f / n if n >= self.config.retreat_min_force_n else None
 
     def note(self, reason: str, response: str, **details) -> None:
         """A one-off event (residual cap, rejected residual) counted and logged."""

@@ -1,0 +1,145 @@
+"""The recovering operator and what it rests on: an expert resumed mid-episode carries on from
+the state it finds (no jump, task finished), its gains are per second, the operator takes over a
+failing 1 Hz chunk policy and recovers the episode, labels exactly its own commands, hands back
+without a jump or holds to the end where the task needs it; a corrector of a base without a force
+encoder trains its own."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from fawam.collect.interventions import run_intervention_episode
+from fawam.models.force import ForceEncoder, ForceEncoderConfig
+from fawam.models.residual import ResidualConfig, ResidualCorrector
+from fawam.policies.load import load_policy
+from fawam.runtime import RuntimeConfig
+from fawam.sim import make_env, make_expert
+from fawam.sim.experts import nearest_on_path, per_step
+from fawam.sim.operator import EASING, InterventionOperator, operator_seed
+from fawam.sim.recovery import RecoveryConfig, RecoveryOperator, make_operator
+from fawam.suite import TASK_NAMES
+from fawam.train.residual import OWN, load_force_encoder
+
+SMALL_FORCE = ForceEncoderConfig(hidden_dim=32, out_dim=16)
+
+
+def _expert_episode(task, seed, resume_at_s=None):
+    """The privileged expert at 30 Hz through env.step, replaced at `resume_at_s` by a new one
+    resumed from the state then. Returns (info at the end, |first resumed command - held target|)."""
+    env = make_env(task, render=False)
+    e = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    expert = make_expert(task, env, mode="privileged")
+    expert.reset(obs, info)
+    jump = None
+    while True:
+        if jump is None and resume_at_s is not None and e.t_s >= resume_at_s - 1e-9:
+            expert = make_expert(task, env, mode="privileged")
+            expert.resume(e.state_observation())
+            a = expert.act(obs)
+            jump = float(np.linalg.norm(a[:3] - e.held_target()[:3]))
+        else:
+            a = expert.act(obs)
+        obs, _, term, trunc, info = env.step(a)
+        if term or trunc:
+            return info, jump
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_an_expert_resumed_mid_task_finishes_it_from_where_the_tool_is(task):
+    info, jump = _expert_episode(task, seed=500_001, resume_at_s=4.0)
+    assert info["success"], info["failure_reason"]
+    # Its first command continues from the target the controller held: a step's worth of motion
+    # (the approach's 12 cm/s at most), not a jump to where a fresh plan would start.
+    assert jump < 0.2 * (1 / 30) + 0.004
+
+
+def test_gains_are_per_second_so_the_expert_runs_at_any_rate():
+    assert per_step(0.3, 1 / 30) == 0.3                        # at 30 Hz exactly the tuned fraction
+    four = 1 - (1 - per_step(0.3, 1 / 120)) ** 4               # four 120 Hz steps remove what one 30 Hz step does
+    assert four == pytest.approx(0.3, abs=1e-12)
+    assert per_step(0.3, 1 / 10) == pytest.approx(1 - 0.7**3)
+
+
+def test_the_nearest_point_of_a_repeated_path_follows_the_tools_heading():
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [1.0, 0.0]])   # the same lane three times
+    assert nearest_on_path(path, np.array([0.3, 0.01])) == (0, pytest.approx(0.3))
+    seg, s = nearest_on_path(path, np.array([0.3, 0.01]), heading=np.array([-1.0, 0.0]))
+    assert seg == 1 and s == pytest.approx(0.7)                # moving back: the return stroke
+
+
+def _pivot_intervention(seed, operator_cls=RecoveryOperator, perturbation=False):
+    env = make_env("pivot_box", render=False, perturbation=perturbation)
+    op = operator_cls(env, seed=operator_seed(seed))
+    ep, roll = run_intervention_episode(env, load_policy("scripted:privileged", env), seed, op,
+                                        config=RuntimeConfig())
+    return ep, op, roll.summary["status"]
+
+
+def test_the_operator_recovers_a_jamming_chunk_policy_on_pivot_and_holds_to_the_end():
+    seed = 500_003
+    _, _, base = _pivot_intervention(seed, operator_cls=lambda env, seed: None)
+    assert not base["success"]                                 # the 1 Hz chunk of the 30 Hz expert jams
+    ep, op, status = _pivot_intervention(seed)
+    assert status["success"], status["failure_reason"]
+    f = ep["streams"]["frames"]
+    gate = f["gate"].astype(bool)
+    first = int(np.argmax(gate))
+    assert gate[first:].all()                                  # Pivot is held to the end once taken over
+    iv = op.interventions[0]
+    assert 0.2 - 1e-9 <= iv["delay_s"] <= 0.3 + 1 / 30 + 1e-9  # after a human reaction time
+    np.testing.assert_array_equal(f["residual"][~gate], 0.0)   # its own commands only carry a label
+    np.testing.assert_array_equal(f["residual"], f["corrected_action"] - f["base_action"])
+
+
+def test_a_handed_back_command_fades_into_the_base_without_a_jump():
+    env = make_env("erase_whiteboard", render=False)
+    seed = 500_000
+    op = RecoveryOperator(env, seed=operator_seed(seed))
+    ep, roll = run_intervention_episode(env, load_policy("scripted:privileged", env), seed, op,
+                                        config=RuntimeConfig())
+    assert roll.summary["status"]["success"]
+    f = ep["streams"]["frames"]
+    phase, res = f["operator_phase"], f["residual"][:, :3]
+    easing = np.flatnonzero(phase == EASING)
+    assert len(easing) > 0 and any(iv["end_t_s"] is not None for iv in op.interventions)   # it let go
+    steps = RecoveryConfig().handback_s * 30
+    for k in easing:
+        # While handing back the residual shrinks by its 1/15 each step (the expert still moving).
+        assert np.linalg.norm(res[k]) <= np.linalg.norm(res[k - 1]) * (1 - 1 / steps) + 0.002
+    after = easing[-1] + 1
+    if after < len(phase):
+        assert f["gate"][after] == 0 and not res[after].any()
+
+
+def test_operators_by_name_and_config_errors():
+    env = make_env("peel_cucumber", render=False)
+    assert type(make_operator("press", env)) is InterventionOperator
+    assert type(make_operator("recovery", env)) is RecoveryOperator
+    with pytest.raises(ValueError, match="unknown operator 'teleop'"):
+        make_operator("teleop", env)
+    with pytest.raises(ValueError, match="handback_s"):
+        RecoveryConfig(handback_s=0.0).validate()
+    assert RecoveryConfig().to_dict()["operator"] == "recovery"
+
+
+def test_a_corrector_without_a_stage2_encoder_trains_its_own():
+    enc, stats, info = load_force_encoder(OWN, SMALL_FORCE)
+    assert stats is None and info["source"] == OWN and all(p.requires_grad for p in enc.parameters())
+    c = ResidualConfig(force=SMALL_FORCE, train_encoder=True)
+    m = ResidualCorrector(c, enc)
+    m.train()
+    assert m.force_encoder.training
+    before = {k: v.clone() for k, v in m.force_encoder.state_dict().items()}
+    opt = torch.optim.AdamW(m.trainable_parameters(), lr=1e-2)
+    torch.manual_seed(0)
+    x = {"proprio": torch.randn(8, 12), "base_delta": torch.randn(8, 10, 6), "wrench_window": torch.randn(8, 60, 6),
+         "pred_wrench": torch.randn(8, 10, 6), "wrench_error": torch.randn(8, 10, 6)}
+    res, logit = m(**x)
+    (res.pow(2).mean() + (logit - 1).pow(2).mean()).backward()
+    opt.step()
+    assert any(not torch.equal(before[k], v) for k, v in m.force_encoder.state_dict().items())
+    frozen = ResidualCorrector(ResidualConfig(force=SMALL_FORCE), ForceEncoder(SMALL_FORCE))
+    assert not any(p.requires_grad for p in frozen.force_encoder.parameters())
