@@ -80,6 +80,8 @@ class InterventionOptions:
     perturbed_episodes: int | None = field(default=None, metadata=_help(
         "episodes per task under the task's perturbation after the nominal ones (default: the preset's "
         "INTERVENTION_PERTURBED_EPISODES with --preset, else 0)"))
+    corrector: str | None = field(default=None, metadata=_help(
+        "a corrector checkpoint in the loop while the operator watches (a later round of interventions)"))
     operator: str = field(default="recovery", metadata=_help(
         "the simulated operator: recovery (takes over as the force-feedback expert, fawam.sim.recovery) or "
         "press (trims the press along the surface normal, fawam.sim.operator)", choices=OPERATORS))
@@ -127,7 +129,7 @@ def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, di
         task, episodes, iv.intervention_root, policy=iv.policy, workers=cmd.workers, first_seed=first_seed,
         perturbation=cmd.perturbation, images=iv.images, image_width=cmd.image_width,
         image_height=cmd.image_height, progress=cmd.progress, repair=cmd.repair, perturbed_episodes=perturbed,
-        suite_version=cmd.suite_version, operator=iv.operator))
+        suite_version=cmd.suite_version, operator=iv.operator, corrector=iv.corrector))
 
 
 def _report(summaries: dict, cmd: CollectCommand, fmt) -> int:

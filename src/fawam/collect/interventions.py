@@ -29,6 +29,8 @@ An intervention episode is a demonstration episode (fawam.data.store) with, per 
     frames/operator_phase    0 idle, 1 waiting (reaction delay), 2 holding, 3 easing [T] uint8
     frames/base_wrench       the policy's predicted wrench for that step (0 if none) [T, 6]
     frames/chunk_step        index of the step within its chunk                      [T] int16
+    frames/corrector_active  a learned corrector in the loop (`corrector`) had its residual in the
+                             command the operator saw                                 [T] uint8
 
 and a 1 Hz group `chunks` (t_s of the chunk's observation, start_frame: the frame it began
 applying at, whose step is frames/chunk_step [C]; actions [C, T, 6], wrenches [C, T, 6]) holding
@@ -88,10 +90,12 @@ class InterventionRecorder:
         base = np.array(step.base, dtype=np.float64)
         bw = np.zeros(6) if step.chunk_wrenches is None else np.array(step.chunk_wrenches[step.chunk_step])
         phase = self.operator.phase if self.operator is not None else 0
+        active = command is not None and not np.array_equal(np.asarray(command, dtype=np.float64), base)
         self._open = (step.obs, corrected, {"base_action": base, "corrected_action": corrected,
                                             "residual": corrected - base, "gate": np.uint8(out is not None),
                                             "operator_phase": np.uint8(phase), "base_wrench": bw,
-                                            "chunk_step": np.int16(step.chunk_step)})
+                                            "chunk_step": np.int16(step.chunk_step),
+                                            "corrector_active": np.uint8(active)})
         return out
 
     def _close(self) -> None:
@@ -171,6 +175,7 @@ class InterventionJob:
     provenance: dict
     suite_version: str = DEFAULT_SUITE_VERSION
     operator: str = "recovery"  # fawam.sim.recovery.OPERATORS
+    corrector: str | None = None  # a corrector checkpoint in the loop (a later round of interventions)
 
     def perturbed(self, index: int) -> bool:
         return self.perturbed_from is not None and index >= self.perturbed_from
@@ -184,7 +189,7 @@ class InterventionJob:
     def expected_meta(self, index: int) -> dict:
         return {"kind": "intervention", "seed": self.first_seed + index, "policy": self.policy,
                 "perturbation": self.perturbed(index), "suite_version": self.suite_version,
-                "operator_kind": self.operator}
+                "operator_kind": self.operator, "corrector": self.corrector}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {"policy": self.policy,
@@ -207,14 +212,20 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     t0 = time.perf_counter()
     operator = make_operator(job.operator, env, seed=operator_seed(seed))
     op_cfg = operator.cfg
+    corrector = None
+    if job.corrector:
+        from fawam.policies.residual_corrector import LearnedCorrector
+
+        corrector = LearnedCorrector.from_pretrained(job.corrector)
     meta = {"task": job.task, "kind": "intervention", "policy": job.policy, "operator_kind": job.operator,
+            "corrector": job.corrector,
             "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
             "operator": {"config": op_cfg.to_dict(), "seed": operator_seed(seed)}}
     # The loop asks for a chunk once the last one is spent (1 s at the paper's 30 actions; a
     # shorter-chunk checkpoint, the `tiny` preset's, replans sooner: every step needs an action).
     config = RuntimeConfig(chunk_len=policy_chunk_len(job.policy))
-    episode, _ = run_intervention_episode(env, load_policy(job.policy, env), seed, operator, config=config,
-                                          recorder_kw={"index": index, "meta": meta})
+    episode, _ = run_intervention_episode(env, load_policy(job.policy, env), seed, operator, corrector=corrector,
+                                          config=config, recorder_kw={"index": index, "meta": meta})
     t_sim = time.perf_counter() - t0
     summary = operator.summary()
     episode["meta"]["operator"] = {**meta["operator"], **summary}
@@ -233,14 +244,21 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
                           perturbation: bool = False, images: bool | None = None, image_width: int = 128,
                           image_height: int = 96, progress: bool = True, repair: bool = False,
                           perturbed_episodes: int = 0, suite_version: str | None = None,
-                          operator: str = "recovery") -> dict:
+                          operator: str = "recovery", corrector: str | None = None) -> dict:
     """Collect intervention episodes 0..episodes + perturbed_episodes - 1 of `task` under `root`,
     skipping complete ones (`repair`: damaged ones are removed and collected again): the first
     `episodes` under nominal conditions (all perturbed with `perturbation`), the
     `perturbed_episodes` after them under the task's mid-episode perturbation. `images` defaults
     to what the policy needs (a checkpoint reads them, a scripted policy not). `suite_version`
     defaults to the policy's training suite (a scripted policy: the default suite); a checkpoint
-    runs only in the suite it was trained on."""
+    runs only in the suite it was trained on. `corrector`: a corrector checkpoint that runs in the
+    loop while the operator watches (a later round of interventions, HG-DAgger style: the operator
+    corrects the policy as corrected, and the frames where the corrector acted and the operator
+    let it are not labels, fawam.train.residual)."""
+    if corrector:
+        from fawam.policies.load import existing_checkpoint
+
+        corrector = str(existing_checkpoint(corrector, "corrector"))
     from fawam.data.store import provenance
     from fawam.policies.load import parse_policy_spec, policy_image_size, policy_suite_version
     from fawam.sim import TASKS
@@ -265,7 +283,7 @@ def collect_interventions(task: str, episodes: int, root: str | os.PathLike = DE
                          f"not on {suite_version}")
     perturbed_from = 0 if perturbation else (episodes if perturbed_episodes else None)
     job = InterventionJob(task, str(root), policy, first_seed, perturbed_from, bool(images), image_width,
-                          image_height, provenance(), suite_version, operator)
+                          image_height, provenance(), suite_version, operator, corrector)
     return collect_episodes(job, episodes + perturbed_episodes, workers, progress=progress,
                             desc=f"{task} interventions", fmt=format_summary, repair=repair)
 

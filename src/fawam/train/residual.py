@@ -143,11 +143,16 @@ def episode_samples(path, config: ResidualConfig) -> Samples:
     r = k[:, None] + np.arange(c.residual_steps)[None]                                # [T, H_r]
     mask = (r < T).astype(np.float32)
     residual = np.asarray(f["residual"], np.float64)[np.minimum(r, T - 1)] * mask[..., None]
-    return Samples(wrench_window=stack["wrench_window"], proprio=stack["proprio"], base_actions=stack["base_actions"],
-                   pred_wrench=stack.get("pred_wrench", np.zeros((T, c.preview_steps, 6))),
-                   wrench_error=stack.get("wrench_error", np.zeros((T, c.error_steps, 6))),
-                   residual=residual, mask=mask, gate=np.asarray(f["gate"], np.float32),
-                   episode=np.zeros(T, np.int64),
+    gate = np.asarray(f["gate"], np.float32)
+    # A later round (a corrector in the loop): where the corrector acted and the operator let it,
+    # nothing says what was right, so those frames are no samples (their residuals stay targets).
+    keep = ~((gate < 0.5) & (np.asarray(f["corrector_active"]) > 0)) if "corrector_active" in f else np.ones(T, bool)
+    return Samples(wrench_window=stack["wrench_window"][keep], proprio=stack["proprio"][keep],
+                   base_actions=stack["base_actions"][keep],
+                   pred_wrench=stack.get("pred_wrench", np.zeros((T, c.preview_steps, 6)))[keep],
+                   wrench_error=stack.get("wrench_error", np.zeros((T, c.error_steps, 6)))[keep],
+                   residual=residual[keep], mask=mask[keep], gate=gate[keep],
+                   episode=np.zeros(int(keep.sum()), np.int64),
                    episodes=[{"path": str(path), "task": ep.task, "seed": int(ep.meta["seed"])}])
 
 

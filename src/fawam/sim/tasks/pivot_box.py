@@ -383,7 +383,7 @@ class PivotBoxExpert(Expert):
             # before it, the planned height with the wrist's sag under load now.
             trim = d[1] - (s_ * reach + c * self.contact_height_m) if angle > PLACE_UNTIL_RAD else held[2] - env.tool_pose()[2]
             self.height_trim = float(np.clip(trim, -0.02, 0.02))
-        elif at_face and abs(env.contact_place_error()[0]) < 0.006:
+        elif at_face:
             self.phase, self.theta = "push", 0.0
             self.depth = float(self.pivot[0] + self.L + self.r - held[0])
             self.height_trim = float(np.clip(held[2] - self._finger_goal()[2], -0.02, 0.02))
