@@ -54,6 +54,20 @@ def test_collect_takes_a_repeated_task_and_out_as_root(monkeypatch):
                         "progress": True, "repair": False, "action_noise_m": 0.004, "suite_version": "v0"}
 
 
+def test_an_explicit_episode_count_wins_over_the_presets(monkeypatch):
+    from fawam.collect import demos, interventions
+    from fawam.presets import COLLECT_PRESETS
+
+    calls = _record_calls(monkeypatch, demos, "collect")
+    assert main(["collect", "--preset", "paper", "--task", "erase_whiteboard", "--episodes", "2", "--no-progress"]) == 0
+    assert [(c["task"], c["episodes"], c["image_width"]) for c in calls] == [
+        ("erase_whiteboard", 2, COLLECT_PRESETS["paper"].image_width)]       # the preset's image size stays
+    calls = _record_calls(monkeypatch, interventions, "collect_interventions")
+    assert main(["collect", "--interventions", "--preset", "small", "--task", "pivot_box", "--episodes", "3",
+                 "--operator", "press", "--no-progress"]) == 0
+    assert [(c["episodes"], c["operator"], c["corrector"]) for c in calls] == [(3, "press", None)]
+
+
 def test_collect_interventions_reads_the_registry_for_episodes_and_seeds(monkeypatch):
     from fawam.collect import interventions
     from fawam.presets import INTERVENTION_EPISODES, INTERVENTION_FIRST_SEED, INTERVENTION_PERTURBED_EPISODES

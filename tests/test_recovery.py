@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from fawam.collect.interventions import run_intervention_episode
+from fawam.collect.interventions import collect_interventions, run_intervention_episode
+from fawam.data import EpisodeStore
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector
 from fawam.policies.load import load_policy
@@ -20,7 +21,8 @@ from fawam.sim.experts import nearest_on_path, per_step
 from fawam.sim.operator import EASING, InterventionOperator, operator_seed
 from fawam.sim.recovery import RecoveryConfig, RecoveryOperator, make_operator
 from fawam.suite import TASK_NAMES
-from fawam.train.residual import OWN, load_force_encoder
+from fawam.presets import ResidualTrainConfig
+from fawam.train.residual import OWN, episode_samples, load_force_encoder, train_residual
 
 SMALL_FORCE = ForceEncoderConfig(hidden_dim=32, out_dim=16)
 
@@ -143,3 +145,24 @@ def test_a_corrector_without_a_stage2_encoder_trains_its_own():
     assert any(not torch.equal(before[k], v) for k, v in m.force_encoder.state_dict().items())
     frozen = ResidualCorrector(ResidualConfig(force=SMALL_FORCE), ForceEncoder(SMALL_FORCE))
     assert not any(p.requires_grad for p in frozen.force_encoder.parameters())
+
+
+def test_a_later_round_runs_the_corrector_in_the_loop_and_labels_only_what_the_operator_did(tmp_path):
+    r1 = tmp_path / "r1"
+    assert collect_interventions("wipe_vase", 3, r1, policy="scripted:noisy", progress=False)["complete"] == 3
+    mc = ResidualConfig(force=SMALL_FORCE)
+    tc = ResidualTrainConfig(epochs=6, ckpt_every_epochs=3, eval_every_epochs=3, per_class=32)
+    train_residual(r1, tmp_path / "run", mc, tc, force_encoder=OWN, progress=False)
+    r2 = tmp_path / "r2"
+    s = collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010,
+                              corrector=str(tmp_path / "run" / "final"))
+    assert s["complete"] == 1
+    ep = next(iter(EpisodeStore(r2).iter_episodes(images=False)))
+    f = ep.frames
+    active, gate = f["corrector_active"].astype(bool), f["gate"].astype(bool)
+    assert ep.meta["corrector"] == str(tmp_path / "run" / "final") and active.any()
+    # Where the corrector acted and the operator let it, the frame is no sample.
+    n = len(episode_samples(next((r2 / "wipe_vase").glob("episode_*")), mc))
+    assert n == int((~(active & ~gate)).sum()) < len(gate)
+    with pytest.raises(ValueError, match="collected with"):       # not mixed with a round without it
+        collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010)

@@ -171,6 +171,22 @@ def test_residuals_are_capped_per_step_keeping_their_direction():
     assert not sl.cap_residual(r[1:])[1]
 
 
+def test_in_contact_a_residual_may_back_off_further_than_it_may_push():
+    sl, _ = layer()
+    sl.ingest(sample(0.0, force=(0.0, 0.0, 10.0)))          # the surface pushes the tool up (+z), 10 N
+    back = np.array([[0.0, 0.0, 0.12, 0, 0, 0], [0.0, 0.0, 0.3, 0, 0, 0]])   # up: away from the surface
+    capped, was = sl.cap_residual(back)
+    assert np.allclose(capped[0], back[0]) and capped[1, 2] == pytest.approx(sl.config.max_residual_retreat_m) and was
+    push = np.array([[0.0, 0.0, -0.12, 0, 0, 0]])            # down: into the surface keeps the 6.6 cm cap
+    assert sl.cap_residual(push)[0][0, 2] == pytest.approx(-sl.config.max_residual_trans_m)
+    mixed = np.array([[0.1, 0.0, 0.12, 0, 0, 0]])            # the sideways part keeps the cap, the retreat its own
+    out = sl.cap_residual(mixed)[0][0]
+    assert out[0] == pytest.approx(sl.config.max_residual_trans_m) and out[2] == pytest.approx(0.12)
+    sl2, _ = layer()
+    sl2.ingest(sample(0.0, force=(0.0, 0.0, 1.0)))           # below retreat_min_force_n: no contact to back off from
+    assert sl2.cap_residual(back[:1])[0][0, 2] == pytest.approx(sl2.config.max_residual_trans_m)
+
+
 @pytest.mark.parametrize("actions, wrenches, ok, wrench_kept", [
     (np.zeros((30, 6)), np.zeros((30, 6)), True, True),
     (np.zeros((30, 6)), None, True, False),

@@ -44,7 +44,8 @@ class CollectCommand:
         choices=tuple(COLLECT_PRESETS)))
     tasks: tuple[str, ...] | None = field(default=None, metadata=_help(
         "task name (repeatable; default with --preset: all)", flag="task", action="append", choices=TASK_NAMES))
-    episodes: int | None = field(default=None, metadata=_help("episodes per task (with --task)"))
+    episodes: int | None = field(default=None, metadata=_help(
+        "episodes per task (with --task; with --preset it wins over the preset's count)"))
     root: str = field(default=DEMOS_ROOT, metadata=_help("episode store of the demonstrations", aliases=("--out",)))
     first_seed: int | None = field(default=None, metadata=_help(
         "env seed of episode 0 (default 0; with --interventions presets.INTERVENTION_FIRST_SEED)"))
@@ -111,7 +112,7 @@ def _demos(cmd: CollectCommand) -> dict[str, dict]:
     if cmd.preset:
         return demos.collect_preset(cmd.preset, cmd.tasks, cmd.root, workers=cmd.workers, progress=cmd.progress,
                                     mode=cmd.mode, repair=cmd.repair, action_noise_m=cmd.action_noise_m,
-                                    suite_version=cmd.suite_version or DEFAULT_SUITE_VERSION)
+                                    suite_version=cmd.suite_version or DEFAULT_SUITE_VERSION, episodes=cmd.episodes)
     return _each_task(cmd.tasks, lambda task: demos.collect(
         task, cmd.episodes, cmd.root, workers=cmd.workers, first_seed=cmd.first_seed or 0, mode=cmd.mode,
         image_width=cmd.image_width, image_height=cmd.image_height, perturbation=cmd.perturbation,
@@ -120,7 +121,8 @@ def _demos(cmd: CollectCommand) -> dict[str, dict]:
 
 
 def _interventions(cmd: CollectCommand, iv: InterventionOptions) -> dict[str, dict]:
-    episodes = get_preset(INTERVENTION_EPISODES, cmd.preset) if cmd.preset else cmd.episodes
+    # An explicit --episodes wins over the preset's count (the preset still gives the rest).
+    episodes = cmd.episodes if cmd.episodes is not None else get_preset(INTERVENTION_EPISODES, cmd.preset)
     perturbed = iv.perturbed_episodes
     if perturbed is None:
         perturbed = get_preset(INTERVENTION_PERTURBED_EPISODES, cmd.preset) if cmd.preset else 0

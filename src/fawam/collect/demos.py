@@ -109,12 +109,14 @@ def collect(task: str, episodes: int, root: str | os.PathLike, workers: int = 2,
 
 def collect_preset(preset: str, tasks=None, root: str | os.PathLike = DEFAULT_ROOT, workers: int = 2,
                    progress: bool = True, mode: str = "privileged", repair: bool = False,
-                   action_noise_m: float = 0.0, suite_version: str = DEFAULT_SUITE_VERSION) -> dict[str, dict]:
-    """Collect the demonstrations of a COLLECT_PRESETS entry for `tasks` (default: every task)."""
+                   action_noise_m: float = 0.0, suite_version: str = DEFAULT_SUITE_VERSION,
+                   episodes: int | None = None) -> dict[str, dict]:
+    """Collect the demonstrations of a COLLECT_PRESETS entry for `tasks` (default: every task);
+    `episodes` per task instead of the preset's, where given (its image size and seeds stay)."""
     p = get_preset(COLLECT_PRESETS, preset)
     out = {}
     for task in (tasks or TASK_NAMES):
-        out[task] = collect(task, p.demos_per_task, root, workers=workers, first_seed=p.first_seed, mode=mode,
+        out[task] = collect(task, p.demos_per_task if episodes is None else episodes, root, workers=workers, first_seed=p.first_seed, mode=mode,
                             image_width=p.image_width, image_height=p.image_height, progress=progress,
                             repair=repair, action_noise_m=action_noise_m, suite_version=suite_version)
         if out[task]["interrupted"]:

@@ -141,7 +141,11 @@ def episode_samples(path, config: ResidualConfig) -> Samples:
              for t in range(T)]
     stack = {name: np.stack([x[name] for x in feats]) for name in feats[0]}
     r = k[:, None] + np.arange(c.residual_steps)[None]                                # [T, H_r]
-    mask = (r < T).astype(np.float32)
+    # Steps past the episode's end, and past the end of the chunk running at frame k: the runtime
+    # applies a residual to the chunk it was computed on only, and the next chunk's base (a jump
+    # the corrector cannot know) would make those targets noise.
+    left = np.asarray(ch["actions"]).shape[1] - step                                  # [T] steps of the chunk left
+    mask = ((r < T) & (np.arange(c.residual_steps)[None] < left[:, None])).astype(np.float32)
     residual = np.asarray(f["residual"], np.float64)[np.minimum(r, T - 1)] * mask[..., None]
     gate = np.asarray(f["gate"], np.float32)
     # A later round (a corrector in the loop): where the corrector acted and the operator let it,
