@@ -12,6 +12,7 @@ import torch
 
 from fawam.collect.interventions import collect_interventions, run_intervention_episode
 from fawam.data import EpisodeStore
+from fawam.data.store import load_episode
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector
 from fawam.policies.load import load_policy
@@ -98,7 +99,7 @@ def test_the_operator_recovers_a_jamming_chunk_policy_on_pivot_and_holds_to_the_
 
 def test_a_handed_back_command_fades_into_the_base_without_a_jump():
     env = make_env("erase_whiteboard", render=False)
-    seed = 500_000
+    seed = 500_002                                             # the operator takes over and hands back
     op = RecoveryOperator(env, seed=operator_seed(seed))
     ep, roll = run_intervention_episode(env, load_policy("scripted:privileged", env), seed, op,
                                         config=RuntimeConfig())
@@ -151,18 +152,27 @@ def test_a_later_round_runs_the_corrector_in_the_loop_and_labels_only_what_the_o
     r1 = tmp_path / "r1"
     assert collect_interventions("wipe_vase", 3, r1, policy="scripted:noisy", progress=False)["complete"] == 3
     mc = ResidualConfig(force=SMALL_FORCE)
+    # A target past the end of the chunk a frame runs in is masked: the runtime never applies it.
+    path = next((r1 / "wipe_vase").glob("episode_*"))
+    s1, steps = episode_samples(path, mc), load_episode(path, images=False).frames["chunk_step"]
+    left = 30 - np.asarray(steps[:len(s1)], int)
+    assert all(s1.mask[k, :left[k]].all() and not s1.mask[k, left[k]:].any()
+               for k in range(len(s1) - mc.residual_steps))
     tc = ResidualTrainConfig(epochs=6, ckpt_every_epochs=3, eval_every_epochs=3, per_class=32)
     train_residual(r1, tmp_path / "run", mc, tc, force_encoder=OWN, progress=False)
     r2 = tmp_path / "r2"
-    s = collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010,
-                              corrector=str(tmp_path / "run" / "final"))
-    assert s["complete"] == 1
-    ep = next(iter(EpisodeStore(r2).iter_episodes(images=False)))
-    f = ep.frames
-    active, gate = f["corrector_active"].astype(bool), f["gate"].astype(bool)
-    assert ep.meta["corrector"] == str(tmp_path / "run" / "final") and active.any()
-    # Where the corrector acted and the operator let it, the frame is no sample.
-    n = len(episode_samples(next((r2 / "wipe_vase").glob("episode_*")), mc))
-    assert n == int((~(active & ~gate)).sum()) < len(gate)
+    s = collect_interventions("wipe_vase", 3, r2, policy="scripted:noisy", progress=False, first_seed=500_010,
+                              corrector=str(tmp_path / "run" / "final"), operator="press")   # it lets go sooner
+    assert s["complete"] == 3
+    dropped = 0
+    for path in sorted((r2 / "wipe_vase").glob("episode_*")):
+        ep = load_episode(path, images=False)
+        active, gate = ep.frames["corrector_active"].astype(bool), ep.frames["gate"].astype(bool)
+        assert ep.meta["corrector"] == str(tmp_path / "run" / "final")
+        # Where the corrector acted and the operator let it, the frame is no sample.
+        assert len(episode_samples(path, mc)) == len(gate) - int((active & ~gate).sum())
+        dropped += int((active & ~gate).sum())
+    assert dropped > 0
     with pytest.raises(ValueError, match="collected with"):       # not mixed with a round without it
-        collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010)
+        collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010,
+                              operator="press")

@@ -207,13 +207,13 @@ class EraseWhiteboardExpert(Expert):
 
     def on_resume(self, obs):
         """From the eraser's place on the true board: on it (or within the clearance above it) the
-        stroke goes on from the nearest point of the path, the one the eraser is moving along, at
+        stroke goes on from the point of the path nearest the held target, the one the eraser is moving along, at
         the depth the held target presses; higher up, the approach starts from where it is."""
         origin, R = self._surface()
         cur = R.T @ (self.env.tool_point_world([0, 0, -TOOL_LEN_M]) - origin)
         held = R.T @ (self.env.held_target()[:3] - origin)
         heading = (R.T @ self.env.tool_velocity()[:3])[:2]
-        self.seg, self.s = nearest_on_path(self.path, cur[:2], heading)
+        self.seg, self.s = nearest_on_path(self.path, held[:2], heading)   # the held target's place: no jump
         if self.seg == len(self.path) - 2 and self.s >= np.linalg.norm(self.path[-1] - self.path[-2]) - 1e-9:
             self.seg, self.s = 0, 0.0         # past the last stroke: the pattern again
         a, b = self.path[self.seg], self.path[self.seg + 1]

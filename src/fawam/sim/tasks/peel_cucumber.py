@@ -217,7 +217,7 @@ class PeelCucumberExpert(Expert):
         top = self.geo["top_center"]
         held = self.env.held_target()[:3]
         self.target = held.copy()
-        self.x = float(np.clip(self.env.tool_point_world([0.0, 0.0, -TOOL_LEN_M])[0], *self.stroke_x))
+        self.x = float(np.clip(held[0], *self.stroke_x))       # where the held target is: no jump
         v_x = float(self.env.tool_velocity()[0])
         self.direction = -1.0 if v_x < -1e-3 or (abs(v_x) <= 1e-3 and self.x >= self.stroke_x[1]) else 1.0
         f_n = float(measured_force_world(obs)[2])

@@ -37,7 +37,7 @@ from fawam.sim.env import ContactTaskEnv
 from fawam.sim.experts import Expert, PressRegulator, measured_force_world, nearest_on_path, settled_near
 from fawam.sim.robot import ToolSpec
 from fawam.sim.scene import MOUNT_STIFFNESS_N_PER_M
-from fawam.suite import WRENCH_HZ, rotation_angles
+from fawam.suite import WRENCH_HZ, rotation_angles, rotation_matrix
 
 PIVOT = np.array([-0.15, 0.0, 0.15])   # head pivot on the vase axis, world
 PIVOT_TO_CENTER_M = 0.15               # pivot to the body centre along the axis
@@ -268,7 +268,8 @@ class WipeVaseExpert(Expert):
         up, the approach starts from the held target."""
         env, r = self.env, self.geo["radius_m"]
         center, R = self.geo["center"], self.R_vase
-        q = R.T @ (env.tool_point_world([0.0, 0.0, -TOOL_LEN_M]) - center)
+        held = env.held_target()
+        q = R.T @ (held[:3] + rotation_matrix(held[3:]) @ np.array([0.0, 0.0, -TOOL_LEN_M]) - center)   # held: no jump
         phi = float(np.arctan2(q[1], q[2]))
         v = R.T @ env.tool_velocity()[:3]
         heading = np.array([v[0], v[1] * np.cos(phi) - v[2] * np.sin(phi)])     # along x, around (m/s)
