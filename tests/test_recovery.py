@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from fawam.collect.interventions import collect_interventions, run_intervention_episode
-from fawam.data import EpisodeStore
 from fawam.data.store import load_episode
 from fawam.models.force import ForceEncoder, ForceEncoderConfig
 from fawam.models.residual import ResidualConfig, ResidualCorrector

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fawam.sim.operator import EASING, HOLDING, IDLE, WAITING, InterventionOperator, OperatorConfig
+from fawam.sim.operator import EASING, HOLDING, WAITING, InterventionOperator, OperatorConfig
 
 RECOVERY_KINDS = ("over", "under", "lost", "place", "regress")
 OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
