@@ -32,7 +32,8 @@ is sent and the robot keeps the target it holds). The rules, in priority order:
 
 Plus `cap_residual`: each residual step's translation norm <= max_residual_trans_m (its part
 along the measured contact force, a retreat from the contact, <= max_residual_retreat_m where
-the filtered force is at least retreat_min_force_n) and rotation norm <= max_residual_rot_rad, and `check_chunk` / `check_residual`, which reject policy and
+the filtered force is at least retreat_min_force_n) and rotation norm <= max_residual_rot_rad,
+and `check_chunk` / `check_residual`, which reject policy and
 corrector outputs that are not finite arrays of the right shape.
 
 Holds and clips are logged when they start (`safety`) and end (`safety_clear`); every wrench

@@ -129,9 +129,19 @@ class OperatorConfig:
         return float(np.hypot(press_m_s, self.place_rate_m_s) * dt_s)
 
 
+def checked_base(base_action) -> np.ndarray:
+    """The base command as a float64 [6] target pose; ValueError for anything else."""
+    base = np.asarray(base_action, dtype=np.float64)
+    if base.shape != (6,) or not np.all(np.isfinite(base)):
+        raise ValueError(f"base action must be a finite [6] target pose, got {base!r}")
+    return base
+
+
 class InterventionOperator:
     """A simulated operator correcting a policy's commands along the true surface normal (and,
     where the task has one, towards the right place on the surface)."""
+
+    KINDS = ABNORMAL_KINDS          # the abnormal-contact kinds it tells apart (summary counts)
 
     def __init__(self, env, config: OperatorConfig | None = None, seed: int | None = None):
         self.env = env.unwrapped
@@ -227,9 +237,7 @@ class InterventionOperator:
     # ---- the two calls per control step --------------------------------------------------------
     def correct(self, base_action) -> tuple[np.ndarray, int]:
         """The command to send for the step about to run and its gate label (1: operator's)."""
-        base = np.asarray(base_action, dtype=np.float64)
-        if base.shape != (6,) or not np.all(np.isfinite(base)):
-            raise ValueError(f"base action must be a finite [6] target pose, got {base!r}")
+        base = checked_base(base_action)
         t = self.env.t_s
         self._base_hist.append(base[:3].copy())
         if self.phase == WAITING and t >= self._react_t - 1e-9:
@@ -341,5 +349,5 @@ class InterventionOperator:
     def summary(self) -> dict:
         """Per-episode intervention statistics for meta.json."""
         ivs = self.interventions
-        return {"interventions": len(ivs), "kinds": {k: sum(iv["kind"] == k for iv in ivs) for k in ABNORMAL_KINDS},
+        return {"interventions": len(ivs), "kinds": {k: sum(iv["kind"] == k for iv in ivs) for k in self.KINDS},
                 "records": [dict(iv) for iv in ivs]}

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from fawam.sim.operator import EASING, HOLDING, WAITING, InterventionOperator, OperatorConfig
+from fawam.sim.operator import EASING, HOLDING, WAITING, InterventionOperator, OperatorConfig, checked_base
 
 RECOVERY_KINDS = ("over", "under", "lost", "place", "regress")
 OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
@@ -78,6 +78,8 @@ class RecoveryConfig(OperatorConfig):
 class RecoveryOperator(InterventionOperator):
     """On abnormal contact, after a reaction delay, the task's privileged force-feedback expert
     resumed from the state it finds drives the command; handed back smoothly or held to the end."""
+
+    KINDS = RECOVERY_KINDS
 
     def __init__(self, env, config: RecoveryConfig | None = None, seed: int | None = None):
         super().__init__(env, config or RecoveryConfig(), seed=seed)
@@ -161,9 +163,7 @@ class RecoveryOperator(InterventionOperator):
 
     # ---- the command ---------------------------------------------------------------------------------
     def correct(self, base_action) -> tuple[np.ndarray, int]:
-        base = np.asarray(base_action, dtype=np.float64)
-        if base.shape != (6,) or not np.all(np.isfinite(base)):
-            raise ValueError(f"base action must be a finite [6] target pose, got {base!r}")
+        base = checked_base(base_action)
         t = self.env.t_s
         if self.phase == WAITING and t >= self._react_t - 1e-9:
             self._take_over(t)
@@ -198,9 +198,7 @@ class RecoveryOperator(InterventionOperator):
         self.expert, self.weight = None, 0.0
 
     def summary(self) -> dict:
-        ivs = self.interventions
-        return {"interventions": len(ivs), "kinds": {k: sum(iv["kind"] == k for iv in ivs) for k in RECOVERY_KINDS},
-                "records": [dict(iv) for iv in ivs], "replans": [dict(r) for r in self.replans]}
+        return {**super().summary(), "replans": [dict(r) for r in self.replans]}
 
 
 def make_operator(name: str, env, seed: int | None = None):
