@@ -4,6 +4,7 @@ options are refused before anything runs."""
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 
@@ -418,6 +419,39 @@ def test_tiny_reproduction_runs_every_step_writes_the_report_and_a_rerun_retrain
     again = json.loads((out / "stages.json").read_text())["stages"]
     assert {k: e["wall_s"] for k, e in again.items()} == {k: e["wall_s"] for k, e in ledger.items()}
 
+    # The records that outlive the machine: one small JSON per step, written as each finished.
+    records = out / "records"
+    assert len(list(records.glob("*.json"))) == 38 and (records / "trace" / "trace.npz").is_file()
+    fawam = json.loads((records / "eval_fawam.json").read_text())
+    assert fawam["key"]["suite_version"] == "v0" and fawam["key"]["preset"] == "tiny" and fawam["key"]["demos_id"]
+    assert set(fawam["checkpoint_ids"]["policy"]) == {"autoencoder", "video", "action"}
+    assert fawam["runs"] == {"policy": "action", "corrector": "residual"} and len(fawam["episodes"]) == 1
+    assert sum(p.stat().st_size for p in records.glob("*.json")) < 200_000          # compact: no videos, no weights
+
+    # Another machine with the records alone, one row's record lost: only what that row rests on
+    # is rebuilt (the others' trainings are not run), bit for bit, and the report pools the rest.
+    book = tmp_path / "book"
+    shutil.copytree(records, book)
+    (book / "eval_fawam.json").unlink()
+    out2 = tmp_path / "r2"
+    argv2 = [*argv[:argv.index("--out")], "--out", str(out2), *argv[argv.index("--out") + 2:], "--records", str(book)]
+    capsys.readouterr()
+    assert main(argv2) == 0
+    log = capsys.readouterr().err
+    ran = {line.split("] ", 1)[1].split(":")[0] for line in log.splitlines() if ": done in " in line}
+    assert ran == {"collect", "ae", "video", "action", "interventions", "residual", "eval_fawam"}
+    assert log.count("recorded, skipped") == 38 - len(ran)
+    rebuilt = json.loads((out2 / "runs" / "action" / "final" / "config.json").read_text())["modules"]
+    assert rebuilt == finals["action"]["modules"]                                     # bit for bit
+    report2 = (out2 / "report.md").read_text()
+    assert "not pooled" not in report2 and "not run" not in report2.split("## Main results")[1].split("## Claims")[0]
+    assert "from the records" in report2 and "| recorded |" in report2
+    # a record of another recipe is not pooled, and the report says why
+    pi05 = json.loads((book / "eval_pi05.json").read_text())
+    (book / "eval_pi05.json").write_text(json.dumps({**pi05, "key": {**pi05["key"], "recipe_id": "0" * 16}}))
+    assert main([*argv2, "--report-only"]) == 0
+    assert "record not pooled: its recipe differs" in (out2 / "report.md").read_text()
+
 
 def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     out = tmp_path / "r"
@@ -436,9 +470,13 @@ def test_report_only_on_a_partial_run_says_not_run(tmp_path):
     assert done["ran"] and done["overall"]["episodes"] == 1 and set(done["per_task"]) == {TASK}
     assert not results["rows"]["fawam"]["ran"] and results["rows"]["fawam"]["note"].startswith("not run")
     assert [c["verdict"] for c in results["claims"]] == ["not run"] * 7 and results["command"]["preset"] == "tiny"
-    # an eval_info.json of another config (say, older checkpoints) is no row of this run
+    # an eval_info.json of another config (say, older checkpoints) is no row of this run; its record,
+    # written when the row ran with this run's config, still is
     info_path = out / "eval" / "scripted_privileged" / "eval_info.json"
     info_path.write_text(json.dumps({**json.loads(info_path.read_text()), "config_id": "0123456789abcdef"}))
+    assert main([*base, "--report-only"]) == 0
+    assert "| scripted:privileged | 1/1 |" in (out / "report.md").read_text()
+    (out / "records" / "eval_scripted_privileged.json").unlink()
     assert main([*base, "--report-only"]) == 0
     report = (out / "report.md").read_text()
     assert "| scripted:privileged | 1/1 |" not in report and "stale eval_info.json, config 0123456789abcdef" in report

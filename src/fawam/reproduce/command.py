@@ -68,12 +68,19 @@ class ReproduceCommand:
         "torch threads per training process (default: cores / processes; 1 where other jobs share the cores)"))
     only: tuple[str, ...] | None = field(default=None, metadata=_help(
         "run only these steps or groups (see above; default: every step)"))
+    records: str | None = field(default=None, metadata=_help(
+        "where each finished step's record is written (fawam.reproduce.records; default <out>/records): commit "
+        "it, e.g. docs/results/<run>/records, and a rerun anywhere runs only the rows missing from it"))
     report_only: bool = field(default=False, metadata=_help("run nothing: write report.md from what has finished"))
     progress: bool = field(default=True, metadata=_help("progress bars (--no-progress: one log line per step)"))
 
     @property
     def out_dir(self) -> Path:
         return Path(self.out or f"runs/reproduce_{self.preset}")
+
+    @property
+    def records_dir(self) -> Path:
+        return Path(self.records) if self.records else self.out_dir / "records"
 
     def validate(self) -> None:
         from fawam.reproduce.plan import all_names
@@ -94,11 +101,31 @@ class ReproduceCommand:
             raise ValueError(f"unknown step or group {bad} in --only; valid: {', '.join(sorted(valid))}")
 
 
-def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
-    """Run the selected steps in plan order; returns step name -> skipped | done | failed | blocked."""
+def needed_steps(plan, complete, recorded, named=()) -> set[str]:
+    """The steps that must run for the rows: an evaluation (or the drawn rollout) neither complete
+    on disk nor recorded; a collection, training or intervention step not complete that such a
+    step needs (directly or through others), has no dependant, or is named in `named`."""
+    need: set[str] = set()
+    for s in reversed(plan):
+        if complete(s):
+            continue
+        if s.kind in ("eval", "trace"):
+            if not recorded(s):
+                need.add(s.name)
+            continue
+        deps = [d.name for d in plan if s.name in d.needs]
+        if not deps or s.name in named or need.intersection(deps):
+            need.add(s.name)
+    return need
+
+
+def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
+    """Run the selected steps in plan order; returns step name -> skipped | recorded | done | failed |
+    blocked. With a record book (fawam.reproduce.records), each finished step's record is written
+    as it finishes, and a step whose rows are all recorded is not run."""
     from fawam.reproduce.ledger import StageProgress, eta
     from fawam.reproduce.plan import dependants
-    from fawam.reproduce.steps import done, execute, lockstep_partners, train_together
+    from fawam.reproduce.steps import done, execute, expected_step_config_id, lockstep_partners, train_together
 
     by_name = {s.name: s for s in plan}
     finished: dict[str, bool] = {}
@@ -108,17 +135,36 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
             finished[step.name] = done(step, ctx)
         return finished[step.name]
 
+    def recorded(step) -> bool:
+        return book is not None and book.usable(step, expected_step_config_id(step, ctx))[0] is not None
+
+    def keep_record(step, detail=None, wall=None, fresh=False) -> None:
+        if book is None:
+            return
+        if step.kind == "collect":
+            book.refresh_demos(ctx)
+        if fresh or book.read(step.name) is None or (step.kind in ("eval", "trace") and not recorded(step)):
+            book.write(step, ctx, detail, wall)
+
     for step in selected:           # up front, so that the ETA counts only the steps left to run
         complete(step)
+    need = needed_steps(plan, complete, recorded, set(ctx.cmd.only or ()))
     progress = StageProgress(len(selected), ctx.cmd.progress)
     outcomes = {}
     try:
         for i, step in enumerate(selected):
-            progress.start(step, eta([s for s in selected[i:] if not finished.get(s.name)], ledger.rates_s()))
+            progress.start(step, eta([s for s in selected[i:] if s.name in need and not finished.get(s.name)],
+                                     ledger.rates_s()))
             if complete(step):
                 ledger.checked(step.name, step)
+                keep_record(step)
                 outcomes[step.name] = "skipped"
                 progress.end(step, "complete, skipped", None)
+                continue
+            if step.name not in need:
+                outcomes[step.name] = "recorded"
+                progress.end(step, "recorded, skipped", None, f"in {book.root}" if step.kind in ("eval", "trace")
+                             else "every row it feeds is recorded")
                 continue
             missing = [n for n in step.needs if not complete(by_name[n])]
             if missing:
@@ -128,7 +174,8 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 progress.end(step, "blocked", None, f"needs {', '.join(missing)} (not complete)")
                 continue
             t0 = time.perf_counter()
-            partners = lockstep_partners(step, [s for s in selected[i + 1:] if not complete(s)], ctx)
+            partners = lockstep_partners(step, [s for s in selected[i + 1:] if s.name in need and not complete(s)],
+                                         ctx)
             for name in set().union(*(dependants(plan, s.name) for s in (step, *partners))):
                 finished.pop(name, None)               # found complete on the old artifact: ask again
             try:
@@ -160,6 +207,9 @@ def run_steps(plan, selected, ctx, ledger) -> dict[str, str]:
                 if complete(p):
                     ledger.done(p.name, p, share, {**d, "group_wall_s": round(wall, 2)})
             ledger.done(step.name, step, share, {**detail, "group_wall_s": round(wall, 2)} if partners else detail)
+            for p in (step, *partners):
+                entry = ledger.stages.get(p.name) or {}
+                keep_record(p, entry.get("detail"), entry.get("wall_s"), fresh=True)
             outcomes[step.name] = "done"
             progress.end(step, "done", wall, f"with {', '.join(p.name for p in partners)}" if partners else "")
     finally:
@@ -171,6 +221,7 @@ def run(cmd: ReproduceCommand) -> int:
     """Run (or, with report_only, only report) the reproduction; returns the exit status."""
     from fawam.reproduce.ledger import Ledger, now_iso
     from fawam.reproduce.plan import build_plan, select
+    from fawam.reproduce.records import RecordBook, run_key
     from fawam.reproduce.report import write_report
     from fawam.reproduce.steps import Context
 
@@ -178,16 +229,17 @@ def run(cmd: ReproduceCommand) -> int:
     plan = build_plan(cmd)
     ctx = Context(cmd, tuple(cmd.tasks) if cmd.tasks else TASK_NAMES)
     ledger = Ledger(ctx.paths["ledger"])
+    book = RecordBook(cmd.records_dir, run_key(cmd, ctx.paths["demos"], ctx.tasks))
     outcomes: dict[str, str] = {}
     try:
         if not cmd.report_only:
             ledger.data.update(preset=cmd.preset, mode=cmd.mode, tasks=list(ctx.tasks), started_at=now_iso())
-            outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger)
+            outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger, book)
     except KeyboardInterrupt as e:          # Ctrl-C, or SIGTERM in a training (TrainingStopped)
         print(f"fawam reproduce: {e or 'interrupted; the same command resumes'}", file=sys.stderr)
         return getattr(e, "exit_status", 130)
     finally:                   # the report shows what has finished, also after a failure or Ctrl-C
-        path = write_report(cmd, plan, ctx, ledger)
+        path = write_report(cmd, plan, ctx, ledger, book)
         print(f"{path}", flush=True)
     bad = {n: o for n, o in outcomes.items() if o in ("failed", "blocked")}
     if bad:

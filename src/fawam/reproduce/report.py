@@ -146,10 +146,17 @@ def _failure_table(rows, names) -> str:
     return _table(["row", "failed episodes by reason"], body) if body else "not run"
 
 
-def _stages_table(plan, ledger) -> str:
-    body = []
+def _stages_table(plan, ledger, book=None) -> str:
+    body, recorded = [], 0.0
     for s in plan:
         e = ledger.stages.get(s.name)
+        rec = book.read(s.name) if book is not None and e is None else None
+        if rec is not None:              # run on another machine or in another sitting
+            wall = rec.get("wall_s")
+            recorded += wall or 0
+            body.append([s.name, "recorded", "-" if wall is None else f"{wall:.1f}",
+                         rec["provenance"].get("written_utc", "-"), f"commit {rec['provenance'].get('git_commit')}"])
+            continue
         if e is None:
             body.append([s.name, "not run", "-", "-", ""])
             continue
@@ -163,8 +170,9 @@ def _stages_table(plan, ledger) -> str:
             status, note = "pending", f"was blocked on {', '.join(e['needs'])}, which finished since"
         body.append([s.name, status, wall, e.get("finished_at", "-"), note.replace("|", "/")[:160]])
     total = sum(e.get("wall_s") or 0 for e in ledger.stages.values())
+    more = f"; and {recorded:.0f} s ({format_s(recorded)}) recorded elsewhere" if recorded else ""
     return _table(["step", "status", "wall (s)", "finished", "note"], body) + \
-        f"\n\nTotal wall time: {total:.0f} s ({format_s(total)})."
+        f"\n\nTotal wall time: {total:.0f} s ({format_s(total)}) here{more}."
 
 
 def _provenance_table(rows) -> str:
@@ -226,20 +234,22 @@ def results_data(cmd, rows, verdicts, prov) -> dict:
             "claims": [dataclasses.asdict(v) for v in verdicts]}
 
 
-def write_report(cmd, plan, ctx, ledger) -> Path:
+def write_report(cmd, plan, ctx, ledger, book=None) -> Path:
     from fawam.data.store import provenance
 
     p = ctx.paths
-    rows = load_rows(plan, ctx, ledger)
+    rows = load_rows(plan, ctx, ledger, book)
     tasks = ctx.tasks
     tau_tasks = tuple(t for t in TAU_TASKS if t in tasks)
     verdicts = claims_mod.evaluate_claims(rows, tau_tasks)
     fig = p["figures"]
     main_names = [n for n, *_ in MAIN_ROWS]
     abl_names = [n for _, n in ABLATION_ROWS]
-    trace_meta = {}
+    trace_meta, trace_dir = {}, p["trace"]
+    if book is not None and not (trace_dir / "trace.json").is_file():
+        trace_dir = book.trace_dir()              # drawn on another machine or in another sitting
     try:
-        trace_meta = json.loads((p["trace"] / "trace.json").read_text())
+        trace_meta = json.loads((trace_dir / "trace.json").read_text())
     except (OSError, ValueError):
         pass
     drawn = {
@@ -247,7 +257,7 @@ def write_report(cmd, plan, ctx, ledger) -> Path:
         "success_ablation.png": figures.success_bars(rows, abl_names, fig / "success_ablation.png", "Table 2 rows"),
         "execution_time.png": figures.time_bars(rows, abl_names, tasks, fig / "execution_time.png"),
         "tau.png": figures.tau_curve(rows, TAU_SWEEP, tau_row, tau_tasks, fig / "tau.png"),
-        "wrench_trace.png": figures.wrench_trace(p["trace"] / "trace.npz", trace_meta, fig / "wrench_trace.png"),
+        "wrench_trace.png": figures.wrench_trace(trace_dir / "trace.npz", trace_meta, fig / "wrench_trace.png"),
         "failures.png": figures.failure_bars(rows, main_names + ["obs_only", "res_only", "fawam_base_perturb",
                                                                  "fawam_perturb"], fig / "failures.png"),
     }
@@ -292,7 +302,7 @@ def write_report(cmd, plan, ctx, ledger) -> Path:
         *[f"![{name}](figures/{name})" if path else f"- {name}: not drawn (its rows have not run)"
           for name, path in drawn.items()],
         "", "## Decisions", "", DECISIONS.format(mode=cmd.mode, fast=FAST_CORRECTOR_HZ, paper=PAPER_CORRECTOR_HZ),
-        "## Stages (wall time, stages.json)", "", _stages_table(plan, ledger),
+        "## Stages (wall time, stages.json)", "", _stages_table(plan, ledger, book),
         "", "## Config, seeds, checkpoints, commits", "", _config_section(cmd, prov), "",
         _provenance_table(rows), "",
     ]

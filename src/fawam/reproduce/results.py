@@ -111,20 +111,50 @@ def merge_seeds(rows: dict[int, Row]) -> Row:
     return out
 
 
-def load_rows(plan, ctx, ledger) -> dict[str, Row]:
-    """Every eval step of the plan as a row (pooled over training seeds); rows without an
-    eval_info.json say why not."""
+def load_rows(plan, ctx, ledger, book=None) -> dict[str, Row]:
+    """Every eval step of the plan as a row (pooled over training seeds): from its eval_info.json,
+    else from its record in `book` (fawam.reproduce.records: another machine or sitting); rows
+    with neither say why not, and a record that cannot be pooled says why."""
     by_row: dict[str, dict[int, Row]] = {}
-    for step, row in _load_step_rows(plan, ctx, ledger):
+    for step, row in _load_step_rows(plan, ctx, ledger, book):
         by_row.setdefault(row.name, {})[step.seed] = row
     return {name: seeds[0] if len(seeds) == 1 else merge_seeds(seeds) for name, seeds in by_row.items()}
 
 
-def _load_step_rows(plan, ctx, ledger):
+def _records_in_use(plan, ctx, book) -> tuple[dict, dict]:
+    """(step name -> usable record, step name -> why a record is refused) for the plan's evaluations:
+    refused when its key or checkpoints do not fit this run, or when it names other weights for a
+    training run than the seed's other records do."""
+    from fawam.reproduce.records import checkpoint_conflicts
+    from fawam.reproduce.steps import expected_step_config_id
+
+    usable, refused = {}, {}
+    if book is None:
+        return usable, refused
+    for step in plan:
+        if step.kind != "eval":
+            continue
+        rec, why = book.usable(step, expected_step_config_id(step, ctx))
+        if rec is not None:
+            usable[step.name] = rec
+        elif why:
+            refused[step.name] = why
+    trains = [r for s in plan if s.kind == "train" and (r := book.read(s.name)) is not None
+              and book.usable(s)[0] is not None]
+    for name, why in checkpoint_conflicts(trains + list(usable.values())).items():
+        if name in usable:
+            refused[name] = why
+            del usable[name]
+    return usable, refused
+
+
+def _load_step_rows(plan, ctx, ledger, book=None):
     from fawam.eval.run import INFO_FILE
+    from fawam.reproduce.records import as_eval_info
     from fawam.reproduce.steps import eval_command, eval_dir, expected_config_id
 
     """(step, row) of every eval step."""
+    usable, refused = _records_in_use(plan, ctx, book)
     for step in (s for s in plan if s.kind == "eval"):
         name = step.row.removeprefix("eval_")
         entry = ledger.stages.get(step.name, {})
@@ -133,14 +163,22 @@ def _load_step_rows(plan, ctx, ledger):
         try:
             info = json.loads(path.read_text())
         except (OSError, ValueError):
-            yield step, Row(name, step.label, step.spec.tasks, step.spec.trials,
-                            note="not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
-            continue
-        expected = expected_config_id(eval_command(step, ctx))
-        if info.get("config_id") != expected:   # made with other checkpoints or settings: not this run's row
-            yield step, Row(name, step.label, step.spec.tasks, step.spec.trials,
-                            note=f"not run with this run's checkpoints and settings (stale {INFO_FILE}, config "
-                                 f"{info.get('config_id')}; expected {expected})")
+            info = None
+        expected = expected_config_id(eval_command(step, ctx)) if info is not None else None
+        if info is None or info.get("config_id") != expected:
+            if step.name in usable:          # recorded by another machine or sitting
+                rec = usable[step.name]
+                row = row_result(name, step.label, as_eval_info(rec), step.spec.tasks, step.spec.trials)
+                row.note = "; ".join(filter(None, [row.note, f"from the records ({rec['provenance'].get('written_utc')})"]))
+                yield step, row
+                continue
+            notes = [f"record not pooled: {refused[step.name]}"] if step.name in refused else []
+            if info is None:
+                notes.insert(0, "not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
+            else:        # made with other checkpoints or settings: not this run's row
+                notes.insert(0, f"not run with this run's checkpoints and settings (stale {INFO_FILE}, config "
+                                f"{info.get('config_id')}; expected {expected})")
+            yield step, Row(name, step.label, step.spec.tasks, step.spec.trials, note="; ".join(notes))
             continue
         row = row_result(name, step.label, info, step.spec.tasks, step.spec.trials)
         if entry.get("status") in why:          # the numbers on disk predate a failed rerun

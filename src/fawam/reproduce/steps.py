@@ -270,6 +270,14 @@ def expected_config_id(cmd, source=None) -> str | None:
     return config_id(to_jsonable(episode_config(cmd, source)))
 
 
+def expected_step_config_id(step: Step, ctx: Context) -> str | None:
+    """The episode config id an evaluation (or the drawn rollout) would have here now; None for
+    other steps and while a checkpoint it needs is missing."""
+    if step.kind not in ("eval", "trace"):
+        return None
+    return expected_config_id(eval_command(step, ctx, out=ctx.paths["trace"] if step.kind == "trace" else None))
+
+
 def _eval_done(step: Step, ctx: Context) -> bool:
     from fawam.eval.run import INFO_FILE
 
