@@ -1,0 +1,75 @@
+"""The records that outlive the machine (fawam.reproduce.records): what makes two records poolable,
+the demonstrations' content id, and which steps a rerun still has to run."""
+
+import json
+import shutil
+
+from fawam.collect.demos import collect
+from fawam.data.store import META_DIGEST_KEY, meta_digest
+from fawam.reproduce.command import ReproduceCommand, needed_steps
+from fawam.reproduce.plan import build_plan
+from fawam.reproduce.records import checkpoint_conflicts, demos_id, key_difference, recipe_id
+
+TASK = "wipe_vase"
+
+
+def test_a_record_pools_only_with_the_same_suite_recipe_mode_tasks_and_demonstrations():
+    ref = {"suite_version": "v1", "preset": "compact", "recipe_id": recipe_id("compact"), "mode": "noisy_force",
+           "tasks": [TASK], "demos_id": "a" * 16}
+    assert key_difference(dict(ref), ref) is None
+    assert key_difference({**ref, "demos_id": None}, ref) is None          # not collected yet: matches any
+    assert "suite differs" in key_difference({**ref, "suite_version": "v0"}, ref)
+    assert "recipe differs" in key_difference({**ref, "recipe_id": recipe_id("small")}, ref)
+    assert "demonstrations differs" in key_difference({**ref, "demos_id": "b" * 16}, ref)
+    assert "expert mode differs" in key_difference({**ref, "mode": "privileged"}, ref)
+    assert recipe_id("compact") != recipe_id("small") and recipe_id("small") == recipe_id("small")
+
+
+def test_the_demonstrations_id_is_their_content_not_when_or_where_they_were_made(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for root in (a, b):
+        collect(TASK, 2, root, workers=1, progress=False, suite_version="v0")
+    assert demos_id(a, [TASK]) == demos_id(b, [TASK]) is not None           # rebuilt bit for bit
+    meta = b / TASK / "episode_000001" / "meta.json"
+    m = json.loads(meta.read_text())
+    m["created_utc"] = "1999-01-01T00:00:00Z"                                 # when: not content
+    m["provenance"]["git_commit"] = "0" * 40
+    meta.write_text(json.dumps({**m, META_DIGEST_KEY: meta_digest(m)}))      # sealed again: a sound episode
+    assert demos_id(b, [TASK]) == demos_id(a, [TASK])
+    meta.write_text(json.dumps({**m, "success": not m["success"]}))          # an edit that breaks the seal
+    assert demos_id(b, [TASK]) is None
+    shutil.rmtree(b / TASK / "episode_000001")
+    assert demos_id(b, [TASK]) != demos_id(a, [TASK])
+    assert demos_id(tmp_path / "none", [TASK]) is None
+
+
+def test_records_naming_other_weights_for_one_training_are_refused():
+    def ev(step, seed, policy_ids, corrector_ids=None):
+        return {"step": step, "kind": "eval", "training_seed": seed, "runs": {"policy": "action", "corrector":
+                "residual" if corrector_ids else None},
+                "checkpoint_ids": {"policy": policy_ids, "corrector": corrector_ids}}
+
+    a, b = {"video": "1", "action": "2"}, {"video": "1", "action": "3"}
+    train = {"step": "action", "kind": "train", "training_seed": 0, "row": "action", "modules": a}
+    recs = [train, ev("eval_fawam_base", 0, a), ev("eval_fawam", 0, a, {"residual": "9"}),
+            ev("eval_fawam_tau0", 0, b, {"residual": "9"}), ev("eval_fawam_base_seed1", 1, b)]
+    assert checkpoint_conflicts(recs) == {"eval_fawam_tau0": "its action checkpoint (seed 0) differs from the one "
+                                                             "action rests on"}
+
+
+def test_a_rerun_runs_only_what_the_unrecorded_rows_rest_on():
+    cmd = ReproduceCommand(preset="tiny", tasks=(TASK,), trials=1, perturb_trials=1)
+    plan = build_plan(cmd)
+    evals = {s.name for s in plan if s.kind in ("eval", "trace")}
+
+    def need(missing, complete=(), named=()):
+        return needed_steps(plan, lambda s: s.name in complete, lambda s: s.name not in missing, set(named))
+
+    assert need(set()) == set()                                              # every row recorded: nothing runs
+    assert need({"eval_pi05"}) == {"collect", "ae", "vla_none", "eval_pi05"}
+    assert need({"eval_pi05"}, complete={"collect", "ae"}) == {"vla_none", "eval_pi05"}
+    assert need({"eval_fawam"}) == {"collect", "ae", "video", "action", "interventions", "residual", "eval_fawam"}
+    assert need({"eval_res_only"}) >= {"ge_act", "interventions_ge_act", "residual_res_only"}
+    assert "action" not in need({"eval_res_only"})
+    assert need(set(), named={"vla_tavla"}) == {"collect", "ae", "vla_tavla"}   # named in --only: it runs
+    assert need(evals) >= {s.name for s in plan}                              # nothing recorded: everything
