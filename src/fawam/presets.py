@@ -1,5 +1,6 @@
-"""The one registry of sizes and budgets: `tiny` (tests, minutes), `small` (the whole reproduction
-on 2 CPU cores), `paper` (the paper's scale, GPU). Each part of the system reads its section:
+"""The one registry of sizes and budgets: `tiny` (tests, minutes), `compact` (one training seed of
+the whole v1 reproduction in one sitting of <= 2.5 h on 2 CPU cores), `small` (the reproduction
+on 2 CPU cores as first sized, about 10 h a training seed), `paper` (the paper's scale, GPU). Each part of the system reads its section:
 collection, training windows, model sizes, training stages 0-2, the residual corrector's epochs
 and the intervention episodes per task.
 
@@ -16,6 +17,9 @@ behind it).
 
 Model sizes (DiT's name -> size table; SPEC 5):
   tiny:  tests and smoke runs, milliseconds per step on one CPU thread.
+  compact: small's data, windows, tokens and step budgets at two thirds of its depth and width
+         (video 128 x 4, decoder 64 x 4): steps 2.7x cheaper (benchmarks/budget_shapes.py),
+         chosen by the budget study (benchmarks/budget_study.sh, docs/results/budget_v1).
   small: the CPU reproduction; one chunk (video features once + 10 action flow steps) must take
          <= 100 ms at batch 1 (policy level, incl. image encoding and normalisation: measured
          45.7 ms median at one thread by benchmarks/bench_policy.py), and stages 0-2 must train
@@ -35,7 +39,7 @@ from fawam.data.windows import WindowConfig
 if TYPE_CHECKING:   # the model configs live beside their torch modules; imported where built
     from fawam.models import ActionDiTConfig, AutoencoderConfig, VideoDiTConfig, VlaConfig
 
-PRESET_NAMES = ("tiny", "small", "paper")
+PRESET_NAMES = ("tiny", "compact", "small", "paper")
 
 
 def get_preset(table: dict, name: str):
@@ -56,6 +60,7 @@ class CollectPreset:
 
 COLLECT_PRESETS = {
     "tiny": CollectPreset(demos_per_task=3, image_width=128, image_height=96),
+    "compact": CollectPreset(demos_per_task=90, image_width=128, image_height=96),
     "small": CollectPreset(demos_per_task=90, image_width=128, image_height=96),
     "paper": CollectPreset(demos_per_task=90, image_width=256, image_height=192),
 }
@@ -65,12 +70,12 @@ COLLECT_PRESETS = {
 INTERVENTION_FIRST_SEED = 500_000
 EVAL_FIRST_SEED = 1_000_000
 
-INTERVENTION_EPISODES = {"tiny": 2, "small": 20, "paper": 20}   # per task (paper: 20)
+INTERVENTION_EPISODES = {"tiny": 2, "compact": 20, "small": 20, "paper": 20}   # per task (paper: 20)
 # ... and, after them, this many per task under the task's mid-episode perturbation (seeds
 # continuing from the nominal ones). The paper names richer perturbations in the correction data
 # as its remedy for the corrector's limited recovery (Sec. 5); on a base that succeeds nominally
 # 90% of the time the nominal episodes hold few corrections to learn from (2-6% of frames).
-INTERVENTION_PERTURBED_EPISODES = {"tiny": 1, "small": 20, "paper": 20}
+INTERVENTION_PERTURBED_EPISODES = {"tiny": 1, "compact": 20, "small": 20, "paper": 20}
 
 
 # ---- training windows (chunk length, memory/future strides) -------------------------------------
@@ -81,6 +86,7 @@ WINDOW_PRESETS = {
                           latent_stride=3),
     "paper": WindowConfig(chunk_len=30, memory_frames=4, future_frames=4, memory_stride=30, future_stride=7),
 }
+WINDOW_PRESETS["compact"] = WINDOW_PRESETS["small"]    # the same windows: only widths, depths and budgets differ
 WINDOW_PRESETS["demo"] = WINDOW_PRESETS["small"]          # `fawam demo`: the small model on its own budget
 
 
@@ -170,6 +176,22 @@ def _small_model() -> ModelPreset:
     )
 
 
+def _compact_model() -> ModelPreset:
+    """small's data, windows, autoencoder and tokens (patch 4, 2 memory + 2 future frames), at two
+    thirds of its depth and width: benchmarks/budget_shapes.py measured its steps 2.7x cheaper
+    than small's (video, action decoder and VLA alike)."""
+    from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
+
+    return ModelPreset(
+        image_hw=(96, 128),
+        autoencoder=AutoencoderConfig(latent_channels=8, channels=(16, 32, 64)),
+        video=VideoDiTConfig(memory_frames=2, future_frames=2, latent_hw=(12, 16), patch_size=4,
+                             hidden_dim=128, depth=4, num_heads=2),
+        action=ActionDiTConfig(chunk_len=30, hidden_dim=64, depth=4, num_heads=2, video_dim=128,
+                               force=ForceEncoderConfig(hidden_dim=256, out_dim=256)),
+    )
+
+
 def _paper_model() -> ModelPreset:
     from fawam.models import ActionDiTConfig, AutoencoderConfig, ForceEncoderConfig, VideoDiTConfig
 
@@ -183,8 +205,9 @@ def _paper_model() -> ModelPreset:
     )
 
 
-MODEL_PRESETS: dict[str, Callable[[], ModelPreset]] = {"tiny": _tiny_model, "small": _small_model,
-                                                       "paper": _paper_model, "demo": _small_model}
+MODEL_PRESETS: dict[str, Callable[[], ModelPreset]] = {"tiny": _tiny_model, "compact": _compact_model,
+                                                       "small": _small_model, "paper": _paper_model,
+                                                       "demo": _small_model}
 
 
 def model_preset(name: str) -> ModelPreset:
@@ -229,6 +252,8 @@ class VlaPreset:
 VLA_SIZES = {
     "tiny": dict(prefix_dim=64, prefix_depth=3, prefix_heads=2, hidden_dim=64, depth=3, num_heads=2,
                  force_hidden_dim=64),
+    "compact": dict(prefix_dim=128, prefix_depth=4, prefix_heads=2, hidden_dim=64, depth=4, num_heads=2,
+                    force_hidden_dim=256),
     "small": dict(prefix_dim=192, prefix_depth=6, prefix_heads=3, hidden_dim=96, depth=6, num_heads=2,
                   force_hidden_dim=256),
     "paper": dict(prefix_dim=1024, prefix_depth=28, prefix_heads=16, hidden_dim=512, depth=28, num_heads=8,
@@ -413,6 +438,11 @@ TRAIN_PRESETS = {
         action_steps=10, video_steps=10),
 }
 
+# `compact`: small's stages, steps and batches on the narrower model (docs/results/budget_v1: at 3000 /
+# 6000 / 9000 steps FAWAM w/o Res 26 / 40 / 48 of 80 held-out v1 episodes, pi0.5-style 32 / 60 / 53;
+# small's seed 0 at 9000: 61 and 59). Fewer steps cost more points than the narrower model does.
+TRAIN_PRESETS["compact"] = dataclasses.replace(TRAIN_PRESETS["small"])
+
 # `fawam demo`: the small model trained on one task's 40 demonstrations inside the demo, a quarter
 # to a fifteenth of small's steps (150 / 300 / 600), no held-out loss before the end. Measured on
 # 2 cores, suite v1: 3 of 3 held-out Erase boards, the whole demo about 13 minutes with its install.
@@ -425,4 +455,6 @@ TRAIN_PRESETS["demo"] = dataclasses.replace(TRAIN_PRESETS["small"], **{
 
 # ---- stage 3: the residual corrector --------------------------------------------------------------
 
-RESIDUAL_EPOCHS = {"tiny": 3, "small": 500, "paper": 500}
+# compact: the 20 epochs of docs/results/corrector_scripted, where they were as good as 100 in closed
+# loop (66 and 65 of 80 on the scripted base; 31 s against 186 s).
+RESIDUAL_EPOCHS = {"tiny": 3, "compact": 20, "small": 500, "paper": 500}

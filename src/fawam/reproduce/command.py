@@ -42,8 +42,9 @@ def _help(text: str, **more) -> dict:
 
 @dataclass
 class ReproduceCommand:
-    preset: Literal["tiny", "small", "paper"] = field(default="small", metadata=_help(
-        "sizes and budgets (fawam.presets): tiny for tests, small the CPU reproduction, paper GPU scale"))
+    preset: Literal["tiny", "compact", "small", "paper"] = field(default="small", metadata=_help(
+        "sizes and budgets (fawam.presets): tiny for tests, compact one training seed in <= 2.5 h on 2 CPU cores, "
+        "small the first CPU reproduction (~10 h a seed), paper GPU scale"))
     out: str | None = field(default=None, metadata=_help("output directory (default runs/reproduce_<preset>)"))
     mode: str = field(default="noisy_force", metadata=_help(
         "the demonstrating scripted expert (fawam collect --mode)", choices=EXPERT_MODES))

@@ -39,7 +39,7 @@ def _help(text: str, **more) -> dict:
 @dataclass
 class TrainCommand:
     stage: str | None = field(default=None, metadata=_help(stage_help(), choices=tuple(STAGE_TABLE)))
-    preset: Literal["tiny", "small", "paper", "demo"] = "small"
+    preset: Literal["tiny", "compact", "small", "paper", "demo"] = "small"
     data: str = field(default="data/demos", metadata=_help("episode store of the demonstrations"))
     out: str | None = field(default=None, metadata=_help("run root (default runs/<preset>)"))
     run_name: str | None = field(default=None, metadata=_help(
