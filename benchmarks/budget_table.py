@@ -50,7 +50,7 @@ def study_rows(study: Path) -> list[dict]:
         own = elapsed_at(runs / run, int(steps))
         shared = stage_wall(runs / "ae") + (stage_wall(runs / "video") if run == "action" else 0.0)
         batch = json.loads((runs / run / "run.json").read_text())["train"]["batch_size"]
-        out.append(_row(preset, run, int(steps), batch, info["overall"], info["per_task"], own, shared,
+        out.append(_row(preset, run, int(steps), batch, info["overall"], info["tasks"], own, shared,
                         "measured here"))
     return out
 
