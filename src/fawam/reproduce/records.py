@@ -46,18 +46,21 @@ def _digest(obj) -> str:
 
 def recipe(preset: str) -> dict:
     """Everything of `preset` that decides what is trained: demonstrations per task and image size,
-    windows, model and VLA sizes, every stage's recipe, stage 3's epochs, intervention episodes."""
+    windows, model and VLA sizes, every stage's recipe, stage 3's epochs, intervention episodes and
+    the operator who makes them (its configuration: the teacher of the corrector)."""
     import dataclasses
 
     from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
                                RESIDUAL_EPOCHS, TRAIN_PRESETS, VLA_SIZES, WINDOW_PRESETS, get_preset, model_preset)
+    from fawam.sim.recovery import RecoveryConfig
 
     return {"collect": dataclasses.asdict(get_preset(COLLECT_PRESETS, preset)),
             "windows": get_preset(WINDOW_PRESETS, preset).to_dict(), "model": model_preset(preset).to_dict(),
             "vla": get_preset(VLA_SIZES, preset), "train": dataclasses.asdict(get_preset(TRAIN_PRESETS, preset)),
             "residual_epochs": get_preset(RESIDUAL_EPOCHS, preset),
             "interventions": [get_preset(INTERVENTION_EPISODES, preset),
-                              get_preset(INTERVENTION_PERTURBED_EPISODES, preset)]}
+                              get_preset(INTERVENTION_PERTURBED_EPISODES, preset)],
+            "operator": RecoveryConfig().to_dict()}
 
 
 def recipe_id(preset: str) -> str:
