@@ -140,11 +140,16 @@ def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
         return book is not None and book.usable(step, expected_step_config_id(step, ctx))[0] is not None
 
     def keep_record(step, detail=None, wall=None, fresh=False) -> None:
+        """A step's record, written when it ran, or when it is complete here and its record is
+        missing or no longer fits this run (another recipe, other checkpoints)."""
         if book is None:
             return
         if step.kind == "collect":
             book.refresh_demos(ctx)
-        if fresh or book.read(step.name) is None or (step.kind in ("eval", "trace") and not recorded(step)):
+        if fresh or not recorded(step):
+            if not fresh:
+                entry = ledger.stages.get(step.name) or {}
+                detail, wall = entry.get("detail"), entry.get("wall_s")
             book.write(step, ctx, detail, wall)
 
     for step in selected:           # up front, so that the ETA counts only the steps left to run
