@@ -8,7 +8,7 @@ from fawam.collect.demos import collect
 from fawam.data.store import META_DIGEST_KEY, meta_digest
 from fawam.reproduce.command import ReproduceCommand, needed_steps
 from fawam.reproduce.plan import build_plan
-from fawam.reproduce.records import checkpoint_conflicts, demos_id, key_difference, recipe_id
+from fawam.reproduce.records import RecordBook, _eval_spec, checkpoint_conflicts, demos_id, key_difference, recipe_id
 
 TASK = "wipe_vase"
 
@@ -23,6 +23,27 @@ def test_a_record_pools_only_with_the_same_suite_recipe_mode_tasks_and_demonstra
     assert "demonstrations differs" in key_difference({**ref, "demos_id": "b" * 16}, ref)
     assert "expert mode differs" in key_difference({**ref, "mode": "privileged"}, ref)
     assert recipe_id("compact") != recipe_id("small") and recipe_id("small") == recipe_id("small")
+    assert "operator (the corrector's teacher) differs" in key_difference({**ref, "operator_id": "c" * 16},
+                                                                          {**ref, "operator_id": "d" * 16})
+
+
+def test_a_changed_operator_refuses_only_the_rows_resting_on_its_interventions(tmp_path):
+    plan = build_plan(ReproduceCommand(preset="tiny", tasks=(TASK,), trials=1, perturb_trials=1))
+    by = {s.name: s for s in plan}
+    key = {"suite_version": "v1", "preset": "tiny", "recipe_id": recipe_id("tiny"), "operator_id": "c" * 16,
+           "mode": "noisy_force", "tasks": [TASK], "demos_id": "a" * 16}
+    old, new = RecordBook(tmp_path, key, plan), RecordBook(tmp_path, {**key, "operator_id": "d" * 16}, plan)
+    assert {"interventions", "residual", "eval_fawam", "eval_res_only", "eval_fawam_perturb"} <= old.operated
+    assert not {"action", "eval_fawam_base", "eval_pi05", "eval_ge_act"} & old.operated
+    for name in ("eval_fawam", "eval_fawam_base", "eval_pi05", "residual", "action"):
+        rec = {"format": "fawam.reproduce.record/1", "step": name, "key": old.key_for(by[name])}
+        if by[name].kind == "eval":
+            rec.update(spec=_eval_spec(by[name]), episodes=[{}] * by[name].spec.trials)
+        (tmp_path / f"{name}.json").write_text(json.dumps(rec))
+    assert old.key_for(by["eval_fawam_base"])["operator_id"] is None
+    assert "operator" in new.usable(by["eval_fawam"])[1] and "operator" in new.usable(by["residual"])[1]
+    for name in ("action", "eval_fawam_base", "eval_pi05"):
+        assert new.usable(by[name]) == (new.read(name), None)
 
 
 def test_the_demonstrations_id_is_their_content_not_when_or_where_they_were_made(tmp_path):

@@ -235,7 +235,7 @@ def run(cmd: ReproduceCommand) -> int:
     plan = build_plan(cmd)
     ctx = Context(cmd, tuple(cmd.tasks) if cmd.tasks else TASK_NAMES)
     ledger = Ledger(ctx.paths["ledger"])
-    book = RecordBook(cmd.records_dir, run_key(cmd, ctx.paths["demos"], ctx.tasks))
+    book = RecordBook(cmd.records_dir, run_key(cmd, ctx.paths["demos"], ctx.tasks), plan)
     outcomes: dict[str, str] = {}
     try:
         if not cmd.report_only:

@@ -8,7 +8,7 @@ a directory meant to be committed (`fawam reproduce --records docs/results/<run>
 A record holds what the report reads and what it rests on, no videos and no weights:
 
     {"format", "step", "row", "kind", "training_seed", "key": {suite_version, preset, recipe_id,
-     mode, tasks, demos_id}, "provenance": {git_commit, fawam_version, written_utc},
+     operator_id, mode, tasks, demos_id}, "provenance": {git_commit, fawam_version, written_utc},
      "wall_s", "detail", ...kind's fields}
 
 an evaluation's adds its spec, config id, checkpoint ids (the module ids of the policy and the
@@ -21,7 +21,8 @@ A rerun reads them back (fawam.reproduce.command.run_steps): an evaluation whose
 this run is not run again, and a training or collection only its missing rows need is not run at
 all. The report pools the records of several machines and sittings with what is on disk, and
 refuses, saying which, a record whose suite, recipe, expert mode, tasks or demonstrations differ
-from this run's, or whose checkpoints differ from the ones on disk (a rebuild that was not bit for
+from this run's, or whose operator differs where the step rests on its interventions (a changed
+operator reruns the interventions, the correctors and their rows, and nothing else), or whose checkpoints differ from the ones on disk (a rebuild that was not bit for
 bit) or from the other records of its training seed.
 """
 
@@ -35,7 +36,7 @@ from pathlib import Path
 from fawam.files import to_jsonable, write_text_atomic
 
 FORMAT = "fawam.reproduce.record/1"
-KEY_FIELDS = ("suite_version", "preset", "recipe_id", "mode", "tasks", "demos_id")
+KEY_FIELDS = ("suite_version", "preset", "recipe_id", "operator_id", "mode", "tasks", "demos_id")
 EPISODE_FIELDS = ("task", "trial", "seed", "success", "failure_reason", "time_to_success_s", "git_commit")
 TRACE_FILES = ("trace.json", "trace.npz")
 
@@ -46,25 +47,31 @@ def _digest(obj) -> str:
 
 def recipe(preset: str) -> dict:
     """Everything of `preset` that decides what is trained: demonstrations per task and image size,
-    windows, model and VLA sizes, every stage's recipe, stage 3's epochs, intervention episodes and
-    the operator who makes them (its configuration: the teacher of the corrector)."""
+    windows, model and VLA sizes, every stage's recipe, stage 3's epochs and intervention episodes.
+    The operator who makes the interventions has its own id (operator_id): only the steps resting
+    on them depend on it."""
     import dataclasses
 
     from fawam.presets import (COLLECT_PRESETS, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
                                RESIDUAL_EPOCHS, TRAIN_PRESETS, VLA_SIZES, WINDOW_PRESETS, get_preset, model_preset)
-    from fawam.sim.recovery import RecoveryConfig
 
     return {"collect": dataclasses.asdict(get_preset(COLLECT_PRESETS, preset)),
             "windows": get_preset(WINDOW_PRESETS, preset).to_dict(), "model": model_preset(preset).to_dict(),
             "vla": get_preset(VLA_SIZES, preset), "train": dataclasses.asdict(get_preset(TRAIN_PRESETS, preset)),
             "residual_epochs": get_preset(RESIDUAL_EPOCHS, preset),
             "interventions": [get_preset(INTERVENTION_EPISODES, preset),
-                              get_preset(INTERVENTION_PERTURBED_EPISODES, preset)],
-            "operator": RecoveryConfig().to_dict()}
+                              get_preset(INTERVENTION_PERTURBED_EPISODES, preset)]}
 
 
 def recipe_id(preset: str) -> str:
     return _digest(recipe(preset))
+
+
+def operator_id() -> str:
+    """The simulated operator's id: its configuration, the teacher of the corrector."""
+    from fawam.sim.recovery import RecoveryConfig
+
+    return _digest(RecoveryConfig().to_dict())
 
 
 def demos_id(root: Path, tasks) -> str | None:
@@ -90,13 +97,14 @@ def demos_id(root: Path, tasks) -> str | None:
 def run_key(cmd, demos_root: Path, tasks) -> dict:
     """What every record of this run must share to be pooled with it."""
     return {"suite_version": cmd.suite_version, "preset": cmd.preset, "recipe_id": recipe_id(cmd.preset),
-            "mode": cmd.mode, "tasks": sorted(tasks), "demos_id": demos_id(demos_root, tasks)}
+            "operator_id": operator_id(), "mode": cmd.mode, "tasks": sorted(tasks), "demos_id": demos_id(demos_root, tasks)}
 
 
 def key_difference(key: dict, ref: dict) -> str | None:
     """Why a record with `key` cannot be pooled with a run keyed `ref` (None: it can). An unknown
     demonstrations id (not collected here yet) matches any."""
-    names = {"suite_version": "suite", "recipe_id": "recipe", "demos_id": "demonstrations", "mode": "expert mode"}
+    names = {"suite_version": "suite", "recipe_id": "recipe", "operator_id": "operator (the corrector's teacher)",
+             "demos_id": "demonstrations", "mode": "expert mode"}
     for k in KEY_FIELDS:
         a, b = key.get(k), ref.get(k)
         if k == "demos_id" and (a is None or b is None):
@@ -132,8 +140,23 @@ def as_eval_info(record: dict) -> dict:
 
 
 class RecordBook:
-    def __init__(self, root: Path, key: dict):
+    def __init__(self, root: Path, key: dict, plan=()):
         self.root, self.key = Path(root), dict(key)
+        # the steps resting on the operator: its interventions and everything trained or run on them
+        from fawam.reproduce.plan import dependants
+
+        ops = {s.name for s in plan if s.kind == "interventions"}
+        self.operated = ops.union(*(dependants(list(plan), n) for n in ops))
+
+    def key_for(self, step) -> dict:
+        """The key a record of `step` carries: the operator's id only where the step rests on its
+        interventions; no demonstrations where it rests on nothing (a scripted row)."""
+        key = dict(self.key)
+        if step.name not in self.operated:
+            key["operator_id"] = None
+        if not step.needs and step.kind != "collect":
+            key["demos_id"] = None
+        return key
 
     def refresh_demos(self, ctx) -> None:
         """The demonstrations' id once they are collected here."""
@@ -156,10 +179,8 @@ class RecordBook:
         from fawam.data.store import provenance
 
         prov = provenance()
-        # a step resting on nothing (a scripted row) does not rest on the demonstrations either
-        key = self.key if step.needs or step.kind == "collect" else {**self.key, "demos_id": None}
         rec = {"format": FORMAT, "step": step.name, "row": step.row.removeprefix("eval_"), "kind": step.kind,
-               "training_seed": step.seed, "key": key,
+               "training_seed": step.seed, "key": self.key_for(step),
                "provenance": {"git_commit": prov["git_commit"], "git_dirty": prov["git_dirty"],
                               "fawam_version": prov["fawam_version"], "written_utc": _now()},
                "wall_s": wall_s, "detail": detail or {}}
@@ -214,7 +235,7 @@ class RecordBook:
         rec = self.read(step.name)
         if rec is None:
             return None, None
-        why = key_difference(rec.get("key", {}), self.key)
+        why = key_difference(rec.get("key", {}), self.key_for(step))
         if why is None and step.kind == "eval":
             if rec.get("spec") != _eval_spec(step):
                 why = f"it was run with {rec.get('spec')}, this run asks for {_eval_spec(step)}"
