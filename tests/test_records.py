@@ -94,3 +94,13 @@ def test_a_rerun_runs_only_what_the_unrecorded_rows_rest_on():
     assert "action" not in need({"eval_res_only"})
     assert need(set(), named={"vla_tavla"}) == {"collect", "ae", "vla_tavla"}   # named in --only: it runs
     assert need(evals) >= {s.name for s in plan}                              # nothing recorded: everything
+
+
+def test_a_selection_brings_the_steps_it_rests_on():
+    from fawam.reproduce.plan import select, with_needs
+
+    plan = build_plan(ReproduceCommand(preset="tiny", tasks=(TASK,), trials=1, perturb_trials=1, train_seeds=2))
+    sel = {s.name for s in with_needs(plan, select(plan, ("seed1",)))}
+    assert "collect" in sel and "ae_seed1" in sel and "ae" not in sel        # a fresh machine collects first
+    assert {s.name for s in with_needs(plan, select(plan, ("eval_pi05",)))} == {"collect", "ae", "vla_none",
+                                                                               "eval_pi05"}

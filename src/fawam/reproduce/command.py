@@ -2,7 +2,7 @@
 
     fawam reproduce --preset small                            # everything, into runs/reproduce_small
     fawam reproduce --preset tiny --tasks wipe_vase --trials 1 --perturb-trials 1 --out /tmp/r
-    fawam reproduce --preset small --only eval                # the evaluations only (checkpoints exist)
+    fawam reproduce --preset small --only eval                # the evaluations (and what is missing below them)
     fawam reproduce --preset small --only main tau --trials 10
     fawam reproduce --preset small --report-only              # report.md from what has finished
     fawam reproduce --preset small --train-seeds 3            # every learned row trained 3 times
@@ -18,7 +18,8 @@ skips every step whose artifact is complete and valid (fawam.reproduce.steps) an
 others; stages.json records each step's outcome and wall time, and report.md is written after
 every run, also when it stops early. `--only` takes step names (collect, ae, ..., eval_fawam,
 trace) or group names (train, baselines, interventions, residual, eval, main, reference,
-ablation, perturbation, tau, corrector_hz, latency); a step whose inputs are missing is
+ablation, perturbation, tau, corrector_hz, latency, seedN); the steps they rest on are run too
+where they are not complete (a fresh machine rebuilds them), and a step whose inputs failed is
 reported as blocked, not run with something else. Exit status 0 when every selected step is
 complete, 1 when one failed or was blocked, 2 for bad options, 130 when interrupted.
 """
@@ -226,7 +227,7 @@ def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
 def run(cmd: ReproduceCommand) -> int:
     """Run (or, with report_only, only report) the reproduction; returns the exit status."""
     from fawam.reproduce.ledger import Ledger, now_iso
-    from fawam.reproduce.plan import build_plan, select
+    from fawam.reproduce.plan import build_plan, select, with_needs
     from fawam.reproduce.records import RecordBook, run_key
     from fawam.reproduce.report import write_report
     from fawam.reproduce.steps import Context
@@ -240,7 +241,7 @@ def run(cmd: ReproduceCommand) -> int:
     try:
         if not cmd.report_only:
             ledger.data.update(preset=cmd.preset, mode=cmd.mode, tasks=list(ctx.tasks), started_at=now_iso())
-            outcomes = run_steps(plan, select(plan, cmd.only), ctx, ledger, book)
+            outcomes = run_steps(plan, with_needs(plan, select(plan, cmd.only)), ctx, ledger, book)
     except KeyboardInterrupt as e:          # Ctrl-C, or SIGTERM in a training (TrainingStopped)
         print(f"fawam reproduce: {e or 'interrupted; the same command resumes'}", file=sys.stderr)
         return getattr(e, "exit_status", 130)

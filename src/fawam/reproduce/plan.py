@@ -282,6 +282,16 @@ def all_names() -> set[str]:
     return names(build_plan(full))
 
 
+def with_needs(plan: list[Step], selected: list[Step]) -> list[Step]:
+    """`selected` and every step it rests on, in plan order: what is complete is skipped when run,
+    and what is missing (a fresh machine) is rebuilt rather than left blocking the selection."""
+    wanted = {s.name for s in selected}
+    for s in reversed(plan):        # plan order: a step comes after everything it needs
+        if s.name in wanted:
+            wanted.update(s.needs)
+    return [s for s in plan if s.name in wanted]
+
+
 def select(plan: list[Step], only) -> list[Step]:
     """The steps named by `only` (step or group names); all of them without it."""
     if not only:
