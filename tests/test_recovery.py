@@ -175,3 +175,28 @@ def test_a_later_round_runs_the_corrector_in_the_loop_and_labels_only_what_the_o
     with pytest.raises(ValueError, match="collected with"):       # not mixed with a round without it
         collect_interventions("wipe_vase", 1, r2, policy="scripted:noisy", progress=False, first_seed=500_010,
                               operator="press")
+
+
+def test_a_base_that_stalls_or_drifts_away_after_contact_is_abnormal():
+    """Pivot bases that fail with no force-band trigger (docs/results/reproduce_compact_v1): one that
+    touched the box top and hangs back in front of the end face (stalled), one pressing on the box
+    top and drifting over it (lost: far past the end face)."""
+    env = make_env("pivot_box", render=False)
+    e = env.unwrapped
+    env.reset(seed=500_001)
+    op = RecoveryOperator(env, seed=operator_seed(500_001))
+    op.reset()
+    cfg = op.cfg
+    gap = {"m": 0.03}
+    e.contact_gap = lambda: (gap["m"], np.array([1.0, 0.0, 0.0]))
+    assert e.nominal_force_n > 0 and op.abnormal(0.0) is None           # no contact made yet: the approach
+    op.observe({"contact_force_n": np.array([1.5, 0.0]), "wrench_t_s": np.array([e.t_s + 0.01, e.t_s + 0.02])})
+    assert op._last_touch_t == pytest.approx(e.t_s + 0.01)               # the last tick in contact
+    assert op.abnormal(0.0) is None                                      # just left the box top
+    op._last_touch_t = e.t_s - cfg.stall_s - 0.05
+    assert op.abnormal(0.0) == "stalled"
+    assert op.abnormal(5.0) != "stalled"                                # in contact again
+    op._last_touch_t, gap["m"] = e.t_s, -cfg.away_m - 0.01
+    assert op.abnormal(0.0) == "lost"                                   # far past the end face
+    gap["m"] = -0.025
+    assert op.abnormal(0.0) is None                                      # the expert's own touch sits here

@@ -17,7 +17,12 @@ Abnormal contact: the press operator's kinds (over, under, lost, place), and
            box falling back as the finger slides over its corner, which the force band cannot see
            while the finger is off the end face)
   lost     also past the surface by more than `near_gap_m` where the band wants no force, once the
-           task has wanted contact (Pivot Box: the finger slid over the box's top corner)
+           task has wanted contact (Pivot Box: the finger slid over the box's top corner); and, once
+           contact was made, past it by more than `away_m` while the task wants a push (Pivot Box:
+           a base pressing on the box top and drifting over it, away from the end face)
+  stalled  contact was made, the task wants a push, and there has been none for `stall_s`: the
+           base will not be back within the suite's no-contact rule (2 s; Pivot Box: a base that
+           touched the box top and comes to the end face too slowly, where the band is silent)
 
 Holding: every 30 Hz command is the expert's (`act` on the observation now, without images).
 Where the task slips away even so (lost or regress for a reaction time while holding: the finger
@@ -43,8 +48,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from fawam.sim.operator import EASING, HOLDING, WAITING, InterventionOperator, OperatorConfig, checked_base
+from fawam.suite import CONTACT_THRESHOLD_N
 
-RECOVERY_KINDS = ("over", "under", "lost", "place", "regress")
+RECOVERY_KINDS = ("over", "under", "lost", "place", "regress", "stalled")
 OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
 
 
@@ -57,13 +63,21 @@ class RecoveryConfig(OperatorConfig):
     trend_s: float = 0.1
     transient_s: float = 0.1              # waiting: nominal contact this long means it was a transient
     regress_frac: float = 0.05            # progress fallen back this far from its best: abnormal
+    # Once contact was made: past the surface this far is astray, and no contact this long is
+    # stalled. The privileged expert's own touch on the Pivot box top sits 2.5 cm behind the end
+    # face, and its way from that touch to the face takes 0.9-1.3 s without contact (measured, 1 Hz
+    # chunks), so a stalled call can come while a base is on that way (the expert then resumes
+    # it). The resumed expert needs up to 0.9 s to reach the face; at 0.8 and 1 s it came 0.05-0.1
+    # s too late for the suite's 2 s no-contact rule (measured on a FAWAM v1 base).
+    away_m: float = 0.04
+    stall_s: float = 0.6
     handback_s: float = 0.5               # the expert's command fades into the base's over this
     handback_tangent_m: float = 0.006     # ... once the base runs within this of it along the surface
     hold_to_end: tuple[str, ...] = ("pivot_box",)
 
     def validate(self) -> None:
         super().validate()
-        for name in ("trend_s", "transient_s", "regress_frac", "handback_s", "handback_tangent_m"):
+        for name in ("trend_s", "transient_s", "regress_frac", "handback_s", "handback_tangent_m", "away_m", "stall_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"RecoveryConfig.{name} must be positive, got {v}")
@@ -92,6 +106,7 @@ class RecoveryOperator(InterventionOperator):
         self.weight = 0.0                  # the expert's share of the command (1 holding, fading on hand-back)
         self._peak = 0.0
         self._contact_phase = False           # the task has wanted contact (its band's lower edge > 0) since the reset
+        self._last_touch_t: float | None = None   # the last tick in contact (None: no contact yet)
         self._trend: deque = deque()          # (t_s, force N) of the last trend_s
         self._nominal_s = 0.0
         self._replan_t: float | None = None
@@ -110,12 +125,22 @@ class RecoveryOperator(InterventionOperator):
             return kind
         if self._peak - float(self.env.progress()) > self.cfg.regress_frac:
             return "regress"
-        if self._contact_phase and self.band()[0] <= 0 and self.env.contact_gap()[0] < -self.cfg.near_gap_m:
+        gap = self.env.contact_gap()[0]
+        if self._contact_phase and self.band()[0] <= 0 and gap < -self.cfg.near_gap_m:
             return "lost"                   # past the surface once its contact phase began (Pivot: over the corner)
+        if self._last_touch_t is None or float(self.env.nominal_force_n) <= 0:
+            return None                     # no contact made yet, or no push wanted now
+        if gap < -self.cfg.away_m:
+            return "lost"                   # far past the surface (Pivot: drifting over the box top)
+        if force_n < CONTACT_THRESHOLD_N and self.env.t_s - self._last_touch_t > self.cfg.stall_s:
+            return "stalled"
         return None
 
     def observe(self, info: dict) -> None:
         self._peak = max(self._peak, float(self.env.progress()))
+        touched = np.asarray(info["wrench_t_s"])[np.asarray(info["contact_force_n"]) >= CONTACT_THRESHOLD_N]
+        if touched.size and touched.max() > 0:
+            self._last_touch_t = float(touched.max())
         self._contact_phase |= self.band()[0] > 0
         super().observe(info)
         if self.phase != HOLDING or self.expert is None:
