@@ -104,3 +104,24 @@ def test_a_selection_brings_the_steps_it_rests_on():
     assert "collect" in sel and "ae_seed1" in sel and "ae" not in sel        # a fresh machine collects first
     assert {s.name for s in with_needs(plan, select(plan, ("eval_pi05",)))} == {"collect", "ae", "vla_none",
                                                                                "eval_pi05"}
+
+
+def test_interventions_of_another_operator_are_set_aside_not_mixed(tmp_path):
+    import pytest
+
+    from fawam.collect.interventions import collect_interventions
+    from fawam.reproduce.steps import _operator_id, _set_aside_other_operator
+
+    root = tmp_path / "interventions_action"
+    collect_interventions(TASK, 1, root, policy="scripted:noisy", progress=False, suite_version="v0")
+    meta = root / TASK / "episode_000000" / "meta.json"
+    m = json.loads(meta.read_text())
+    assert m["operator_id"] == _operator_id()
+    assert _set_aside_other_operator(root) is None and root.is_dir()          # this operator's: kept in place
+    m["operator_id"] = "0" * 16                                              # another operator's config
+    m.pop(META_DIGEST_KEY, None)
+    meta.write_text(json.dumps({**m, META_DIGEST_KEY: meta_digest(m)}))
+    with pytest.raises(ValueError, match="collected with"):                  # a collection does not mix them
+        collect_interventions(TASK, 2, root, policy="scripted:noisy", progress=False, suite_version="v0")
+    dest = _set_aside_other_operator(root)
+    assert dest == tmp_path / f"interventions_action.operator-{'0' * 16}" and dest.is_dir() and not root.exists()

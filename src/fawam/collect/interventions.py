@@ -187,9 +187,11 @@ class InterventionJob:
         return collect_intervention_episode(envs(self.perturbed(index)), self, index)
 
     def expected_meta(self, index: int) -> dict:
+        from fawam.sim.recovery import operator_id
+
         return {"kind": "intervention", "seed": self.first_seed + index, "policy": self.policy,
                 "perturbation": self.perturbed(index), "suite_version": self.suite_version,
-                "operator_kind": self.operator, "corrector": self.corrector}
+                "operator_kind": self.operator, "operator_id": operator_id(self.operator), "corrector": self.corrector}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {"policy": self.policy,
@@ -206,7 +208,7 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
     from fawam.policies.load import load_policy, policy_chunk_len
     from fawam.runtime import RuntimeConfig
     from fawam.sim.operator import operator_seed
-    from fawam.sim.recovery import make_operator
+    from fawam.sim.recovery import make_operator, operator_id
 
     seed = job.first_seed + index
     t0 = time.perf_counter()
@@ -218,7 +220,7 @@ def collect_intervention_episode(env, job: InterventionJob, index: int) -> dict:
 
         corrector = LearnedCorrector.from_pretrained(job.corrector)
     meta = {"task": job.task, "kind": "intervention", "policy": job.policy, "operator_kind": job.operator,
-            "corrector": job.corrector,
+            "operator_id": operator_id(job.operator), "corrector": job.corrector,
             "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
             "operator": {"config": op_cfg.to_dict(), "seed": operator_seed(seed)}}
     # The loop asks for a chunk once the last one is spent (1 s at the paper's 30 actions; a

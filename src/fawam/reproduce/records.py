@@ -68,10 +68,11 @@ def recipe_id(preset: str) -> str:
 
 
 def operator_id() -> str:
-    """The simulated operator's id: its configuration, the teacher of the corrector."""
-    from fawam.sim.recovery import RecoveryConfig
+    """The simulated operator's id (fawam.sim.recovery.operator_id): its configuration, the
+    teacher of the corrector."""
+    from fawam.sim.recovery import operator_id as config_id
 
-    return _digest(RecoveryConfig().to_dict())
+    return config_id("recovery")
 
 
 def demos_id(root: Path, tasks) -> str | None:

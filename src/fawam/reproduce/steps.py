@@ -60,8 +60,9 @@ def _read_json(path: Path) -> dict | None:
 
 # ---- episode stores --------------------------------------------------------------------------------
 
-def _store_complete(root: Path, tasks, episodes: int, key: str, value) -> bool:
-    """Every task holds episodes 0..episodes-1, complete, each with meta[key] == value."""
+def _store_complete(root: Path, tasks, episodes: int, key: str, value, **more) -> bool:
+    """Every task holds episodes 0..episodes-1, complete, each with meta[key] == value (and each
+    of `more`'s keys with its value)."""
     from fawam.data.store import EpisodeCorruptError, EpisodeStore, read_meta
 
     store = EpisodeStore(root)
@@ -70,7 +71,8 @@ def _store_complete(root: Path, tasks, episodes: int, key: str, value) -> bool:
             return False
         for i in range(episodes):
             try:
-                if read_meta(store.path(task, i)).get(key) != value:
+                m = read_meta(store.path(task, i))
+                if any(m.get(k) != v for k, v in {key: value, **more}.items()):
                     return False
             except EpisodeCorruptError:
                 return False
@@ -114,7 +116,41 @@ def _intervention_counts(preset: str) -> tuple[int, int]:
 def _interventions_done(step: Step, ctx: Context) -> bool:
     n = sum(_intervention_counts(ctx.cmd.preset))
     return _store_complete(interventions_root(ctx.cmd.out_dir, step.spec, step.seed), ctx.tasks, n, "policy",
-                           _interventions_policy(step, ctx))
+                           _interventions_policy(step, ctx), operator_id=_operator_id())
+
+
+def _operator_id() -> str:
+    from fawam.sim.recovery import operator_id
+
+    return operator_id("recovery")
+
+
+def _set_aside_other_operator(root: Path) -> Path | None:
+    """Interventions under `root` made by an operator with another config (or before episodes
+    recorded it) are not mixed with this operator's: the directory is renamed, not deleted, to
+    <root>.operator-<its id>; returns where it went (None: nothing to set aside)."""
+    from fawam.data.store import EpisodeCorruptError, EpisodeStore, read_meta
+
+    store, here = EpisodeStore(root), _operator_id()
+    for task_dir in sorted(p for p in Path(root).glob("*") if p.is_dir()):
+        for i in sorted(store.completed_indices(task_dir.name)):
+            try:
+                other = read_meta(store.path(task_dir.name, i)).get("operator_id")
+            except EpisodeCorruptError:
+                continue
+            if other != here:
+                return _set_aside(Path(root), f"operator-{other or 'unrecorded'}", "was made by another operator")
+    return None
+
+
+def _set_aside(path: Path, tag: str, why: str) -> Path:
+    """Rename `path` to <path>.<tag> (never deleted: it may be someone's result); says so."""
+    dest = Path(f"{path}.{tag}")
+    if dest.exists():
+        raise FileExistsError(f"{path} {why} and {dest} exists; move one of them away")
+    path.rename(dest)
+    print(f"fawam reproduce: {path} {why}; set aside as {dest}", flush=True)
+    return dest
 
 
 def _interventions(step: Step, ctx: Context) -> dict:
@@ -124,6 +160,7 @@ def _interventions(step: Step, ctx: Context) -> dict:
     c = ctx.cmd
     n, n_perturbed = _intervention_counts(c.preset)
     root, policy = interventions_root(c.out_dir, step.spec, step.seed), _interventions_policy(step, ctx)
+    _set_aside_other_operator(root)
     out = {t: collect_interventions(t, n, root, policy=policy, workers=c.workers, first_seed=INTERVENTION_FIRST_SEED,
                                     progress=c.progress, perturbed_episodes=n_perturbed,
                                     suite_version=c.suite_version) for t in ctx.tasks}
@@ -198,13 +235,20 @@ def _train_done(step: Step, ctx: Context) -> bool:
     if cmd.stage == "residual":
         roots = cfg["data"].get("root", [])
         return (train.get("epochs") == b["epochs"] and cfg.get("model", {}).get("variant") == cmd.variant
-                and len(roots) == 1 and _same_path(roots[0], cmd.intervention_data[0]))
+                and len(roots) == 1 and _same_path(roots[0], cmd.intervention_data[0])
+                and cfg["data"].get("operator_ids") == [_operator_id()])
     return (cfg.get("step") == train.get("steps") == b["steps"] and train.get("batch_size") == b["batch_size"]
             and _same_path(cfg["data"].get("root"), cmd.data))
 
 
 def _train(step: Step, ctx: Context) -> dict:
     cmd = train_command(step, ctx)
+    if cmd.stage == "residual":    # a corrector taught by another operator is kept, not resumed
+        cfg = _read_json(_run_dir(step, ctx) / "run.json") or {}
+        other = cfg.get("data", {}).get("operator_ids")
+        if cfg and other != [_operator_id()]:
+            _set_aside(_run_dir(step, ctx), f"operator-{'+'.join(other) if other else 'unrecorded'}",
+                       "was trained on another operator's interventions")
     n = ctx.cmd.train_processes
     if n > 1 and stage_entry(cmd.stage).threads is None:    # a stage with its own threads (3) runs alone, no DDP
         launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(n),

@@ -226,10 +226,26 @@ class RecoveryOperator(InterventionOperator):
         return {**super().summary(), "replans": [dict(r) for r in self.replans]}
 
 
+def operator_config(name: str) -> OperatorConfig:
+    """The default config of the simulated operator called `name` (OPERATORS)."""
+    if name == "recovery":
+        return RecoveryConfig()
+    if name == "press":
+        return OperatorConfig()
+    raise ValueError(f"unknown operator {name!r}; valid: {list(OPERATORS)}")
+
+
+def operator_id(name: str = "recovery") -> str:
+    """The content id of operator `name`'s default config: intervention episodes record it, and a
+    store or a record made by an operator with another config is not mixed with this one's."""
+    import hashlib
+    import json
+
+    d = operator_config(name).to_dict()
+    return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
 def make_operator(name: str, env, seed: int | None = None):
     """The simulated operator called `name` (OPERATORS) for `env`, with its default config."""
-    if name == "recovery":
-        return RecoveryOperator(env, seed=seed)
-    if name == "press":
-        return InterventionOperator(env, OperatorConfig(), seed=seed)
-    raise ValueError(f"unknown operator {name!r}; valid: {list(OPERATORS)}")
+    cfg = operator_config(name)
+    return RecoveryOperator(env, cfg, seed=seed) if name == "recovery" else InterventionOperator(env, cfg, seed=seed)

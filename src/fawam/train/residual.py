@@ -157,7 +157,8 @@ def episode_samples(path, config: ResidualConfig) -> Samples:
                    wrench_error=stack.get("wrench_error", np.zeros((T, c.error_steps, 6)))[keep],
                    residual=residual[keep], mask=mask[keep], gate=gate[keep],
                    episode=np.zeros(int(keep.sum()), np.int64),
-                   episodes=[{"path": str(path), "task": ep.task, "seed": int(ep.meta["seed"])}])
+                   episodes=[{"path": str(path), "task": ep.task, "seed": int(ep.meta["seed"]),
+                             "operator_id": ep.meta.get("operator_id")}])
 
 
 def _roots(root) -> list:
@@ -341,6 +342,8 @@ def residual_stage(data_root, model_config: ResidualConfig | None = None,
                        "train_episodes": len(train_s.episodes), "heldout_episodes": n_held,
                        "train_samples": len(train_s), "train_intervention_samples": n_pos,
                        "train_seeds": sorted(e["seed"] for e in train_s.episodes),
+                       # the teachers (fawam.sim.recovery.operator_id; None: not recorded)
+                       "operator_ids": sorted({str(e.get("operator_id")) for e in train_s.episodes}),
                        "skipped_damaged": skipped_damaged(skipped)},
               "norm_names": list(norm_names(mc))}
     torch.manual_seed(tc.seed)
