@@ -277,3 +277,30 @@ def test_eval_refuses_a_damaged_checkpoint_like_serve_before_writing_anything(tm
     assert said == _refusal(["serve", "--policy", str(path), "--port", "0"], capsys)
     assert "model.safetensors" in said and "damaged" in said
     assert not out.exists()                                 # no config.json, no episode started
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGKILL"])
+def test_a_killed_parallel_evaluation_leaves_no_worker_running(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from test_collect import _alive, _children
+
+    cmd = [sys.executable, "-m", "fawam", "eval", "--policy", "scripted:privileged", "--tasks", *TASKS,
+           "--trials", "20", "--workers", "2", "--suite-version", "v0", "--no-progress", "--out", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline, workers = time.monotonic() + 120, []
+    while time.monotonic() < deadline and proc.poll() is None and len(workers) < 2:
+        workers = _children(proc.pid)
+        time.sleep(0.2)
+    assert proc.poll() is None and workers, "the evaluation finished before it could be killed"
+    time.sleep(1.0)                                             # episodes under way
+    workers = _children(proc.pid)
+    proc.send_signal(getattr(signal, sig))
+    proc.wait(timeout=120)                                      # SIGTERM: the running episodes finish first
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.2)
+    assert not any(_alive(w) for w in workers), f"workers outlived their evaluation ({sig})"

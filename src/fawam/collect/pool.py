@@ -51,8 +51,8 @@ class StoreNotWritableError(ValueError):
 
 # ---- worker side ---------------------------------------------------------------------------------
 
-def _die_with_parent(parent_pid: int) -> None:
-    """A SIGKILLed collector must not leave workers writing episodes behind it (Linux prctl)."""
+def die_with_parent(parent_pid: int) -> None:
+    """A SIGKILLed collector (or evaluator) must not leave workers running behind it (Linux prctl)."""
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
@@ -63,7 +63,7 @@ def _die_with_parent(parent_pid: int) -> None:
 
 
 def _worker(job, parent_pid: int, threads: int, tasks, results) -> None:
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     os.environ.setdefault("OMP_NUM_THREADS", str(threads))   # before any torch import (checkpoint policies)
     try:

@@ -22,11 +22,13 @@ a rerun that runs nothing writes the same file.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import multiprocessing as mp
 import os
 import signal
+import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
@@ -142,8 +144,11 @@ _RUNNER: EpisodeRunner | None = None   # a worker process's runner
 
 
 def _init_worker(cmd: EvalCommand, source: PolicySource, cid: str, commit: str | None, runtime,
-                 threads: int) -> None:
+                 threads: int, parent_pid: int) -> None:
     global _RUNNER
+    from fawam.collect.pool import die_with_parent
+
+    die_with_parent(parent_pid)                    # a killed evaluation leaves no episode running
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
     os.environ.setdefault("OMP_NUM_THREADS", str(threads))   # before any torch import
     _RUNNER = EpisodeRunner(cmd, source, cid, commit, runtime)   # the worker loads its own corrector
@@ -151,6 +156,10 @@ def _init_worker(cmd: EvalCommand, source: PolicySource, cid: str, commit: str |
 
 def _run_in_worker(task: str, trial: int) -> dict:
     return _RUNNER.run(task, trial)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _run_all(cmd: EvalCommand, source: PolicySource, cid: str, commit: str | None, runtime, corrector,
@@ -173,8 +182,14 @@ def _run_all(cmd: EvalCommand, source: PolicySource, cid: str, commit: str | Non
             runner.close()
     else:
         threads = max(1, (os.cpu_count() or 1) // n)
-        with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(cmd, source, cid, commit, runtime, threads)) as pool:
+        with contextlib.ExitStack() as stack:
+            if threading.current_thread() is threading.main_thread():
+                # SIGTERM as Ctrl-C: the running episodes finish and are kept
+                stack.callback(signal.signal, signal.SIGTERM, signal.getsignal(signal.SIGTERM))
+                signal.signal(signal.SIGTERM, _raise_interrupt)
+            pool = stack.enter_context(ProcessPoolExecutor(
+                n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                initargs=(cmd, source, cid, commit, runtime, threads, os.getpid())))
             futures = {pool.submit(_run_in_worker, *key): key for key in todo}
             try:
                 pending = set(futures)
