@@ -195,6 +195,9 @@ def test_a_base_that_stalls_or_drifts_away_after_contact_is_abnormal():
     assert op.abnormal(0.0) is None                                      # just left the box top
     op._last_touch_t = e.t_s - cfg.stall_s - 0.05
     assert op.abnormal(0.0) == "stalled"
+    e.tool_velocity = lambda: np.array([-0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert op.abnormal(0.0) is None                                      # closing in on the face: on its way
+    del e.tool_velocity
     assert op.abnormal(5.0) != "stalled"                                # in contact again
     op._last_touch_t, gap["m"] = e.t_s, -cfg.away_m - 0.01
     assert op.abnormal(0.0) == "lost"                                   # far past the end face

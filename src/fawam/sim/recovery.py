@@ -20,9 +20,10 @@ Abnormal contact: the press operator's kinds (over, under, lost, place), and
            task has wanted contact (Pivot Box: the finger slid over the box's top corner); and, once
            contact was made, past it by more than `away_m` while the task wants a push (Pivot Box:
            a base pressing on the box top and drifting over it, away from the end face)
-  stalled  contact was made, the task wants a push, and there has been none for `stall_s`: the
-           base will not be back within the suite's no-contact rule (2 s; Pivot Box: a base that
-           touched the box top and comes to the end face too slowly, where the band is silent)
+  stalled  contact was made, the task wants a push, there has been none for `stall_s` and the
+           tool is not closing in on the surface: the base will not be back within the suite's
+           no-contact rule (2 s; Pivot Box: a base that touched the box top and hangs back in front
+           of the end face, where the band is silent)
 
 Holding: every 30 Hz command is the expert's (`act` on the observation now, without images).
 Where the task slips away even so (lost or regress for a reaction time while holding: the finger
@@ -125,15 +126,16 @@ class RecoveryOperator(InterventionOperator):
             return kind
         if self._peak - float(self.env.progress()) > self.cfg.regress_frac:
             return "regress"
-        gap = self.env.contact_gap()[0]
+        gap, normal = self.env.contact_gap()
         if self._contact_phase and self.band()[0] <= 0 and gap < -self.cfg.near_gap_m:
             return "lost"                   # past the surface once its contact phase began (Pivot: over the corner)
         if self._last_touch_t is None or float(self.env.nominal_force_n) <= 0:
             return None                     # no contact made yet, or no push wanted now
         if gap < -self.cfg.away_m:
             return "lost"                   # far past the surface (Pivot: drifting over the box top)
-        if force_n < CONTACT_THRESHOLD_N and self.env.t_s - self._last_touch_t > self.cfg.stall_s:
-            return "stalled"
+        coming = float(self.env.tool_velocity()[:3] @ normal) < -self.cfg.hover_speed_m_s
+        if force_n < CONTACT_THRESHOLD_N and self.env.t_s - self._last_touch_t > self.cfg.stall_s and not coming:
+            return "stalled"                # (a tool closing in on the surface is on its way back)
         return None
 
     def observe(self, info: dict) -> None:
