@@ -325,10 +325,9 @@ class PivotBoxExpert(Expert):
     drop_from_rad = np.deg2rad(50.0)
     drop_n = 3.0           # past drop_from_rad, a normal force below this: the box has dropped
     stood_rad = np.deg2rad(75.0)     # resumed by the operator: the box seen this far up has stood
-    # Resumed pressing on the face this far off the push height, the finger backs off and comes to
-    # the face again: lifting it 1.7 cm in place under a 10 N push rode it over the top corner
-    # (measured, v1); short of the face it moves to the height as it pushes in (backing off there
-    # lost the 2 s no-contact rule).
+    # Resumed at the face this far off the push height, the finger backs off and comes to the face
+    # again: lifting it 1.5-1.7 cm in place, under a 10 N push or just short of the face, overshot
+    # and rode it over the top corner (measured on v1, FAWAM and scripted bases).
     resume_place_tol_m = 0.009
 
     def estimate(self, geo):
@@ -364,8 +363,8 @@ class PivotBoxExpert(Expert):
         the wrist pose says (the hidden grip offset, which the touch on the box top measures). The
         box past `stood_rad`: lift off; turning, or at the stop with the finger on its face: follow
         its arc from its angle now; the finger at the face at push height: push on; elsewhere
-        (over the box, off a box falling back, or pressing on the face more than `resume_place_tol_m`
-        off the push height): to the face. Depth and trim start at the held target."""
+        (over the box, off a box falling back, or at the face more than `resume_place_tol_m` off the
+        push height): to the face. Depth and trim start at the held target."""
         env, finger = self.env, np.array([0.0, 0.0, -FINGER_DROP_M])
         e = env.tool_pose()[:3] + finger - env.tool_point_world(finger)
         box, edge, angle, held = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle(), env.held_target()[:3]
@@ -389,7 +388,7 @@ class PivotBoxExpert(Expert):
             # before it, the planned height with the wrist's sag under load now.
             trim = d[1] - (s_ * reach + c * self.contact_height_m) if angle > PLACE_UNTIL_RAD else held[2] - env.tool_pose()[2]
             self.height_trim = float(np.clip(trim, -0.02, 0.02))
-        elif at_face and (env.contact_gap()[0] > 0.0 or abs(env.contact_place_error()[0]) <= self.resume_place_tol_m):
+        elif at_face and abs(env.contact_place_error()[0]) <= self.resume_place_tol_m:
             self.phase, self.theta = "push", 0.0
             self.depth = float(self.pivot[0] + self.L + self.r - held[0])
             self.height_trim = float(np.clip(held[2] - self._finger_goal()[2], -0.02, 0.02))
