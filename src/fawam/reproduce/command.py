@@ -217,6 +217,9 @@ def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
             for p in (step, *partners):
                 entry = ledger.stages.get(p.name) or {}
                 keep_record(p, entry.get("detail"), entry.get("wall_s"), fresh=True)
+            # what rests on a step that ran again is asked again: a row found complete on the old
+            # artifact (an evaluation of the corrector before) must run on the new one
+            need = needed_steps(plan, complete, recorded, set(ctx.cmd.only or ()))
             outcomes[step.name] = "done"
             progress.end(step, "done", wall, f"with {', '.join(p.name for p in partners)}" if partners else "")
     finally:
