@@ -143,6 +143,19 @@ def _set_aside_other_operator(root: Path) -> Path | None:
     return None
 
 
+def _set_aside_other_config(cmd) -> Path | None:
+    """An evaluation directory of this row made with another config (a corrector or policy
+    retrained since: the step that made it ran again) is renamed to <dir>.config-<its id>."""
+    from fawam.eval.config import config_id
+    from fawam.eval.run import CONFIG_FILE
+
+    have = _read_json(cmd.out_dir / CONFIG_FILE)
+    want = expected_config_id(cmd)
+    if have is None or want is None or config_id(have) == want:
+        return None
+    return _set_aside(cmd.out_dir, f"config-{config_id(have)}", "holds an evaluation with another config")
+
+
 def _set_aside(path: Path, tag: str, why: str) -> Path:
     """Rename `path` to <path>.<tag> (never deleted: it may be someone's result); says so."""
     dest = Path(f"{path}.{tag}")
@@ -338,6 +351,7 @@ def _eval(step: Step, ctx: Context) -> dict:
     from fawam.presets import EVAL_FIRST_SEED
 
     cmd = eval_command(step, ctx)
+    _set_aside_other_config(cmd)
     kept = sum(episode_path(cmd.out_dir, t, EVAL_FIRST_SEED + i).is_file()
                for t in cmd.task_list for i in range(cmd.trials))
     info = run_eval(cmd)
