@@ -320,15 +320,11 @@ class PivotBoxExpert(Expert):
     push_speed_m_s = 0.06
     late_speed_m_s = 0.01
     clearance_m = 0.02
-    touch_n = 2.0
-    touch_speed_m_s = 0.03
+    touch_n, touch_speed_m_s = 2.0, 0.03
     drop_from_rad = np.deg2rad(50.0)
     drop_n = 3.0           # past drop_from_rad, a normal force below this: the box has dropped
     stood_rad = np.deg2rad(75.0)     # resumed by the operator: the box seen this far up has stood
-    # Resumed at the face this far off the push height, the finger backs off and comes to the face
-    # again: lifting it 1.5-1.7 cm in place, under a 10 N push or just short of the face, overshot
-    # and rode it over the top corner (measured on v1, FAWAM and scripted bases).
-    resume_place_tol_m = 0.009
+    resume_place_tol_m = 0.009       # resumed this far off height at the face: back off, come again (v1)
 
     def estimate(self, geo):
         est = dict(geo)
@@ -359,12 +355,11 @@ class PivotBoxExpert(Expert):
         self.sees_box = False
 
     def on_resume(self, obs):
-        """The plan's frame is the true one shifted by where the finger truly sits against where
-        the wrist pose says (the hidden grip offset, which the touch on the box top measures). The
-        box past `stood_rad`: lift off; turning, or at the stop with the finger on its face: follow
-        its arc from its angle now; the finger at the face at push height: push on; elsewhere
-        (over the box, off a box falling back, or at the face more than `resume_place_tol_m` off the
-        push height): to the face. Depth and trim start at the held target."""
+        """The plan's frame: the true one shifted by the hidden grip offset (finger vs wrist pose,
+        what the box-top touch measures). Box past `stood_rad`: lift off; turning, or at the stop
+        with the finger on its face: follow its arc; at the face within `resume_place_tol_m` of
+        push height: push on; elsewhere (lifting 1.5 cm in place overshot the corner): to the face.
+        Depth and trim start at the held target."""
         env, finger = self.env, np.array([0.0, 0.0, -FINGER_DROP_M])
         e = env.tool_pose()[:3] + finger - env.tool_point_world(finger)
         box, edge, angle, held = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle(), env.held_target()[:3]
