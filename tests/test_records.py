@@ -96,6 +96,20 @@ def test_a_rerun_runs_only_what_the_unrecorded_rows_rest_on():
     assert need(evals) >= {s.name for s in plan}                              # nothing recorded: everything
 
 
+def test_an_evaluation_of_a_corrector_taught_by_another_operator_is_not_complete():
+    from fawam.reproduce.command import completeness
+
+    plan = build_plan(ReproduceCommand(preset="tiny", tasks=(TASK,), trials=1, perturb_trials=1))
+    by = {s.name: s for s in plan}
+    # on disk: every artifact, but the corrector was taught by another operator (not complete)
+    complete = completeness(plan, lambda s: s.name != "residual", {})
+    assert not complete(by["eval_fawam"]) and not complete(by["eval_fawam_perturb_hz120"])
+    assert complete(by["eval_fawam_base"]) and complete(by["eval_res_only"])      # not resting on it
+    # its row's record names the other operator (refused): the corrector and its rows run again
+    need = needed_steps(plan, complete, lambda s: s.name not in {"eval_fawam"}, set())
+    assert need == {"residual", "eval_fawam"}
+
+
 def test_a_selection_brings_the_steps_it_rests_on():
     from fawam.reproduce.plan import select, with_needs
 

@@ -121,6 +121,21 @@ def needed_steps(plan, complete, recorded, named=()) -> set[str]:
     return need
 
 
+def completeness(plan, done, memo: dict[str, bool]):
+    """step -> whether its artifact is complete here and so is everything it rests on: an
+    evaluation on disk of a corrector taught by another operator (or of weights since retrained
+    from other inputs) is not complete, and is neither skipped nor recorded under this run's key.
+    `memo` caches the answers (step name -> bool); drop a name to ask again."""
+    by_name = {s.name: s for s in plan}
+
+    def complete(step) -> bool:
+        if step.name not in memo:
+            memo[step.name] = bool(done(step)) and all(complete(by_name[n]) for n in step.needs if n in by_name)
+        return memo[step.name]
+
+    return complete
+
+
 def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
     """Run the selected steps in plan order; returns step name -> skipped | recorded | done | failed |
     blocked. With a record book (fawam.reproduce.records), each finished step's record is written
@@ -131,11 +146,7 @@ def run_steps(plan, selected, ctx, ledger, book=None) -> dict[str, str]:
 
     by_name = {s.name: s for s in plan}
     finished: dict[str, bool] = {}
-
-    def complete(step) -> bool:
-        if step.name not in finished:
-            finished[step.name] = done(step, ctx)
-        return finished[step.name]
+    complete = completeness(plan, lambda s: done(s, ctx), finished)
 
     def recorded(step) -> bool:
         return book is not None and book.usable(step, expected_step_config_id(step, ctx))[0] is not None
