@@ -96,24 +96,6 @@ def test_the_operator_recovers_a_jamming_chunk_policy_on_pivot_and_holds_to_the_
     np.testing.assert_array_equal(f["residual"], f["corrected_action"] - f["base_action"])
 
 
-def test_an_exploring_operator_sends_its_command_plus_a_slow_offset_and_labels_the_command():
-    seed = 500_003
-    explore = RecoveryConfig(explore_m=0.003)
-    ep, op, _ = _pivot_intervention(seed, operator_cls=lambda env, seed: RecoveryOperator(env, explore, seed=seed))
-    f = ep["streams"]["frames"]
-    gate = f["gate"].astype(bool)
-    offset = f["action"][:, :3] - f["corrected_action"][:, :3]
-    np.testing.assert_array_equal(f["action"][~gate], f["base_action"][~gate])       # gate 0: the base as it is
-    np.testing.assert_array_equal(f["residual"], f["corrected_action"] - f["base_action"])   # the clean label
-    np.testing.assert_array_equal(f["action"][:, 3:], f["corrected_action"][:, 3:])   # the position only
-    held = offset[gate]
-    assert 0.0015 < held.std() < 0.006                                               # about explore_m
-    lag1 = [np.corrcoef(held[1:, i], held[:-1, i])[0, 1] for i in range(3)]
-    assert min(lag1) > 0.8                                     # slow (exp(-1/9) = 0.89 a step), not white
-    assert explore.to_dict() != RecoveryConfig().to_dict()
-    assert "explore_m" not in RecoveryConfig().to_dict()       # the default operator's id is the one before
-
-
 def test_a_handed_back_command_fades_into_the_base_without_a_jump():
     env = make_env("erase_whiteboard", render=False)
     seed = 500_002                                             # the operator takes over and hands back
@@ -138,7 +120,6 @@ def test_operators_by_name_and_config_errors():
     env = make_env("peel_cucumber", render=False)
     assert type(make_operator("press", env)) is InterventionOperator
     assert type(make_operator("recovery", env)) is RecoveryOperator
-    assert make_operator("recovery_dart", env).cfg.explore_m > 0
     with pytest.raises(ValueError, match="unknown operator 'teleop'"):
         make_operator("teleop", env)
     with pytest.raises(ValueError, match="handback_s"):

@@ -20,8 +20,7 @@ and paper: the paper's 20; tiny: 2).
 
 An intervention episode is a demonstration episode (fawam.data.store) with, per 30 Hz frame,
 
-    frames/action            the command handed to the safety layer (corrected; an exploring
-                             operator's adds its offset, fawam.sim.recovery), clipped to the
+    frames/action            the command handed to the safety layer (corrected), clipped to the
                              workspace; the safety layer's per-tick limits act below it
     frames/base_action       the policy's command                                    [T, 6]
     frames/corrected_action  the operator's command (= base_action where gate = 0)   [T, 6]
@@ -79,9 +78,7 @@ class InterventionRecorder:
             raise RuntimeError(f"frame {self._frames}: no chunk action or no observation (chunk {step.chunk_id}, "
                                f"step {step.chunk_step}); the policy must cover every step")
         out = self.operator.on_command(command, state, step) if self.operator is not None else None
-        sent = np.array(out if out is not None else command, dtype=np.float64)
-        label = getattr(self.operator, "label", out)        # an exploring operator's clean command
-        corrected = sent if out is None or label is None else np.array(label, dtype=np.float64)
+        corrected = np.array(out if out is not None else command, dtype=np.float64)
         if step.chunk_id != self._chunk_id:
             self._chunk_id = step.chunk_id
             self.has_wrench &= step.chunk_wrenches is not None
@@ -94,7 +91,7 @@ class InterventionRecorder:
         bw = np.zeros(6) if step.chunk_wrenches is None else np.array(step.chunk_wrenches[step.chunk_step])
         phase = self.operator.phase if self.operator is not None else 0
         active = command is not None and not np.array_equal(np.asarray(command, dtype=np.float64), base)
-        self._open = (step.obs, sent, {"base_action": base, "corrected_action": corrected,
+        self._open = (step.obs, corrected, {"base_action": base, "corrected_action": corrected,
                                             "residual": corrected - base, "gate": np.uint8(out is not None),
                                             "operator_phase": np.uint8(phase), "base_wrench": bw,
                                             "chunk_step": np.int16(step.chunk_step),

@@ -39,13 +39,6 @@ jump: it climbs back at the same rate). Tasks in `hold_to_end` (Pivot Box, measu
 
 Labels as for the press operator: residual = corrected - base for every command, gate 1 while the
 operator holds or hands back, 0 elsewhere (there corrected equals base bit for bit).
-
-Exploring (`explore_m` > 0, the operator "recovery_dart"): while it holds, the command sent is its
-own plus a slowly varying offset of the tool position (an Ornstein-Uhlenbeck process, standard
-deviation `explore_m`, time constant `explore_tau_s`), and the label stays its clean command
-(`label`). The expert answers the state the offset made, so the data shows corrections from
-beside the expert's path, where a learned corrector's own errors take it (DART: Laskey et al.
-2017, noise injected into the supervisor's execution).
 """
 
 from __future__ import annotations
@@ -59,7 +52,7 @@ from fawam.sim.operator import EASING, HOLDING, WAITING, InterventionOperator, O
 from fawam.suite import CONTACT_THRESHOLD_N
 
 RECOVERY_KINDS = ("over", "under", "lost", "place", "regress", "stalled")
-OPERATORS = ("recovery", "recovery_dart", "press")        # `fawam collect --interventions --operator`
+OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
 
 
 @dataclass(frozen=True)
@@ -82,25 +75,18 @@ class RecoveryConfig(OperatorConfig):
     handback_s: float = 0.5               # the expert's command fades into the base's over this
     handback_tangent_m: float = 0.006     # ... once the base runs within this of it along the surface
     hold_to_end: tuple[str, ...] = ("pivot_box",)
-    explore_m: float = 0.0                # while holding: sent = label + an OU offset of this std (0: none)
-    explore_tau_s: float = 0.3            # ... and this time constant
 
     def validate(self) -> None:
         super().validate()
-        for name in ("trend_s", "transient_s", "regress_frac", "handback_s", "handback_tangent_m", "away_m", "stall_s",
-                     "explore_tau_s"):
+        for name in ("trend_s", "transient_s", "regress_frac", "handback_s", "handback_tangent_m", "away_m", "stall_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"RecoveryConfig.{name} must be positive, got {v}")
-        if not (np.isfinite(self.explore_m) and self.explore_m >= 0):
-            raise ValueError(f"RecoveryConfig.explore_m must be >= 0, got {self.explore_m}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["delay_s"], d["hold_to_end"] = list(self.delay_s), list(self.hold_to_end)
         d["operator"] = "recovery"
-        if not self.explore_m:        # an operator that does not explore keeps the id it had before exploring existed
-            del d["explore_m"], d["explore_tau_s"]
         return d
 
 
@@ -111,7 +97,6 @@ class RecoveryOperator(InterventionOperator):
     KINDS = RECOVERY_KINDS
 
     def __init__(self, env, config: RecoveryConfig | None = None, seed: int | None = None):
-        self._explore_rng = np.random.default_rng(None if seed is None else [seed, 1])   # apart from the delays'
         super().__init__(env, config or RecoveryConfig(), seed=seed)
         if not isinstance(self.cfg, RecoveryConfig):
             raise TypeError(f"RecoveryOperator needs a RecoveryConfig, got {type(self.cfg).__name__}")
@@ -129,8 +114,6 @@ class RecoveryOperator(InterventionOperator):
         self.replans: list[dict] = []         # holding, the expert resumed again from the state now
         self._expert_cmd: np.ndarray | None = None
         self._base_cmd: np.ndarray | None = None
-        self._offset = np.zeros(3)            # the exploring offset now (tool position, metres)
-        self.label: np.ndarray | None = None  # the last command's clean label (None: gate 0)
 
     @property
     def holds_to_end(self) -> bool:
@@ -206,20 +189,6 @@ class RecoveryOperator(InterventionOperator):
                     and along <= self.cfg.handback_tangent_m)
 
     # ---- the command ---------------------------------------------------------------------------------
-    def on_command(self, command, state: dict, step=None) -> np.ndarray | None:
-        """As the press operator's; exploring, the command sent carries the offset and `label`
-        keeps the operator's own."""
-        out = super().on_command(command, state, step)
-        self.label = out
-        if out is None or self.cfg.explore_m <= 0:
-            self._offset[:] = 0.0
-            return out
-        a = float(np.exp(-self.dt_s / self.cfg.explore_tau_s))
-        self._offset = a * self._offset + np.sqrt(1 - a * a) * self.cfg.explore_m * self._explore_rng.standard_normal(3)
-        sent = np.array(out, dtype=np.float64)
-        sent[:3] += self._offset
-        return sent
-
     def correct(self, base_action) -> tuple[np.ndarray, int]:
         base = checked_base(base_action)
         t = self.env.t_s
@@ -263,8 +232,6 @@ def operator_config(name: str) -> OperatorConfig:
     """The default config of the simulated operator called `name` (OPERATORS)."""
     if name == "recovery":
         return RecoveryConfig()
-    if name == "recovery_dart":
-        return RecoveryConfig(explore_m=0.003)
     if name == "press":
         return OperatorConfig()
     raise ValueError(f"unknown operator {name!r}; valid: {list(OPERATORS)}")
@@ -283,5 +250,4 @@ def operator_id(name: str = "recovery") -> str:
 def make_operator(name: str, env, seed: int | None = None):
     """The simulated operator called `name` (OPERATORS) for `env`, with its default config."""
     cfg = operator_config(name)
-    kind = RecoveryOperator if isinstance(cfg, RecoveryConfig) else InterventionOperator
-    return kind(env, cfg, seed=seed)
+    return RecoveryOperator(env, cfg, seed=seed) if name == "recovery" else InterventionOperator(env, cfg, seed=seed)
