@@ -18,7 +18,7 @@ from fawam.reproduce import claims, figures
 from fawam.reproduce.command import ReproduceCommand, run_steps
 from fawam.reproduce.ledger import Ledger
 from fawam.reproduce.plan import MAIN_ROWS, TAU_SWEEP, budget, build_plan, select, tau_row
-from fawam.reproduce.results import row_result
+from fawam.reproduce.results import Row, row_result
 from fawam.reproduce.steps import (Context, done, eval_command, execute, lockstep_partners, train_argv,
                                    train_command, train_overrides)
 from fawam.train.command import TrainCommand
@@ -171,6 +171,9 @@ def test_rows_pool_their_training_seeds_and_a_claim_needs_every_seed_to_agree(tm
         figures.success_bars(one, ["fawam"], tmp_path / "one.png", "t").read_bytes()
     partial = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: row_result("a", "a", {"episodes": []}, (TASK,), 20)})
     assert not partial.complete and "training seeds 1 not run" in partial.note
+    refused = Row("a", "a", (TASK,), 20, note="not run; record not pooled: its operator differs")
+    both = merge_seeds({0: _rows(a=_info(18, 20))["a"], 1: refused})
+    assert "seed 1: not run; record not pooled: its operator differs" in both.note and "seeds 1 not run" not in both.note
 
 
 def test_without_a_tau_task_the_sweep_is_not_planned_and_only_selects_by_group():

@@ -103,8 +103,10 @@ def merge_seeds(rows: dict[int, Row]) -> Row:
     out.git_commits = tuple(sorted({c for r in ran.values() for c in r.git_commits}))
     out.checkpoint_ids = {f"seed {k}": r.checkpoint_ids for k, r in ran.items()}
     out.config_id = ", ".join(str(r.config_id) for r in ran.values())
-    missing = [str(k) for k in rows if k not in ran]
     notes = [f"seed {k}: {r.note}" for k, r in ran.items() if r.note]
+    refused = {k: r.note for k, r in rows.items() if k not in ran and "record not pooled" in r.note}
+    notes += [f"seed {k}: {note}" for k, note in refused.items()]     # says which record, and why
+    missing = [str(k) for k in rows if k not in ran and k not in refused]
     if missing:
         notes.append(f"training seeds {', '.join(missing)} not run")
     out.note = "; ".join(notes)
