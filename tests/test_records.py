@@ -139,3 +139,16 @@ def test_interventions_of_another_operator_are_set_aside_not_mixed(tmp_path):
         collect_interventions(TASK, 2, root, policy="scripted:noisy", progress=False, suite_version="v0")
     dest = _set_aside_other_operator(root)
     assert dest == tmp_path / f"interventions_action.operator-{'0' * 16}" and dest.is_dir() and not root.exists()
+
+
+def test_a_corrector_taught_by_another_operator_is_set_aside_not_resumed(tmp_path):
+    from fawam.reproduce.steps import _operator_id, _set_aside_other_teacher
+
+    run = tmp_path / "residual"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"data": {"operator_ids": [_operator_id()]}}))
+    assert _set_aside_other_teacher(run) is None and run.is_dir()              # this operator's: resumed
+    (run / "run.json").write_text(json.dumps({"data": {"operator_ids": ["0" * 16]}}))
+    dest = _set_aside_other_teacher(run)
+    assert dest == tmp_path / f"residual.operator-{'0' * 16}" and (dest / "run.json").is_file() and not run.exists()
+    assert _set_aside_other_teacher(tmp_path / "missing") is None               # nothing trained yet

@@ -254,14 +254,22 @@ def _train_done(step: Step, ctx: Context) -> bool:
             and _same_path(cfg["data"].get("root"), cmd.data))
 
 
+def _set_aside_other_teacher(run_dir: Path) -> Path | None:
+    """A corrector run under `run_dir` trained on another operator's interventions (or before
+    runs recorded it) is renamed to <run_dir>.operator-<its ids>, never resumed or deleted;
+    returns where it went (None: nothing to set aside)."""
+    cfg = _read_json(Path(run_dir) / "run.json") or {}
+    other = cfg.get("data", {}).get("operator_ids")
+    if not cfg or other == [_operator_id()]:
+        return None
+    return _set_aside(Path(run_dir), f"operator-{'+'.join(other) if other else 'unrecorded'}",
+                      "was trained on another operator's interventions")
+
+
 def _train(step: Step, ctx: Context) -> dict:
     cmd = train_command(step, ctx)
     if cmd.stage == "residual":    # a corrector taught by another operator is kept, not resumed
-        cfg = _read_json(_run_dir(step, ctx) / "run.json") or {}
-        other = cfg.get("data", {}).get("operator_ids")
-        if cfg and other != [_operator_id()]:
-            _set_aside(_run_dir(step, ctx), f"operator-{'+'.join(other) if other else 'unrecorded'}",
-                       "was trained on another operator's interventions")
+        _set_aside_other_teacher(_run_dir(step, ctx))
     n = ctx.cmd.train_processes
     if n > 1 and stage_entry(cmd.stage).threads is None:    # a stage with its own threads (3) runs alone, no DDP
         launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(n),
