@@ -73,6 +73,9 @@ def row_result(name: str, label: str, info: dict, tasks, trials: int) -> Row:
     return row
 
 
+NOT_POOLED = "record not pooled"     # a row's note where its record was refused (merge_seeds reads it)
+
+
 def pooled(stats: list[dict]) -> dict:
     """success_stats of several rows (or seeds) taken together: successes and episodes added."""
     from fawam.eval.stats import wilson_interval
@@ -104,7 +107,7 @@ def merge_seeds(rows: dict[int, Row]) -> Row:
     out.checkpoint_ids = {f"seed {k}": r.checkpoint_ids for k, r in ran.items()}
     out.config_id = ", ".join(str(r.config_id) for r in ran.values())
     notes = [f"seed {k}: {r.note}" for k, r in ran.items() if r.note]
-    refused = {k: r.note for k, r in rows.items() if k not in ran and "record not pooled" in r.note}
+    refused = {k: r.note for k, r in rows.items() if k not in ran and NOT_POOLED in r.note}
     notes += [f"seed {k}: {note}" for k, note in refused.items()]     # says which record, and why
     missing = [str(k) for k in rows if k not in ran and k not in refused]
     if missing:
@@ -174,7 +177,7 @@ def _load_step_rows(plan, ctx, ledger, book=None):
                 row.note = "; ".join(filter(None, [row.note, f"from the records ({rec['provenance'].get('written_utc')})"]))
                 yield step, row
                 continue
-            notes = [f"record not pooled: {refused[step.name]}"] if step.name in refused else []
+            notes = [f"{NOT_POOLED}: {refused[step.name]}"] if step.name in refused else []
             if info is None:
                 notes.insert(0, "not run" + (f" ({why[entry['status']]})" if entry.get("status") in why else ""))
             else:        # made with other checkpoints or settings: not this run's row
