@@ -13,6 +13,12 @@ ended. Failures are counted by that place.
     python benchmarks/pivot_anatomy.py --policy runs/reproduce_compact_v1/runs/action/final
     python benchmarks/pivot_anatomy.py --policy P --corrector runs/reproduce_compact_v1/runs/residual/final
     python benchmarks/pivot_anatomy.py --policy P --operator press --perturbation --json out.json
+    python benchmarks/pivot_anatomy.py --labels runs/reproduce_compact_v1/data/interventions_action
+
+`--labels STORE` runs nothing: it reads a store's Pivot intervention episodes and prints what the
+operator taught where it held, by the true contact force then: the label's component along the
+end face's normal while the box lies (world +x; < 0 presses deeper). A corrector that should
+back off a jam needs labels > 0 at forces above the 17 N jam level.
 
 Held-out seeds by default (fawam.presets.EVAL_FIRST_SEED, as `fawam eval`).
 """
@@ -81,9 +87,36 @@ def episode(env, policy, seed: int, corrector=None, operator: str | None = None)
             "took_over": None if op is None else len(op.interventions)}
 
 
+FORCE_BINS_N = (0.0, 1.0, 8.0, 12.0, 15.0, 17.0, np.inf)
+
+
+def label_table(root: str) -> list[dict]:
+    """Per force bin: how many gated Pivot frames, and the median and quartiles of their label along
+    world x (mm). The force is the true contact force at the last 120 Hz tick before each frame."""
+    from fawam.data.store import EpisodeStore, load_episode
+
+    store, res, force = EpisodeStore(root), [], []
+    for i in sorted(store.completed_indices("pivot_box")):
+        ep = load_episode(store.path("pivot_box", i), images=False)
+        fr, w = ep.frames, ep.wrench
+        at = np.clip(np.searchsorted(w["t_s"], fr["t_s"], side="right") - 1, 0, len(w["t_s"]) - 1)
+        held = np.asarray(fr["gate"]) > 0
+        res.append(1000.0 * np.asarray(fr["residual"])[held, 0])
+        force.append(np.asarray(w["contact_force_n"])[at][held])
+    res, force = np.concatenate(res), np.concatenate(force)
+    rows = []
+    for lo, hi in zip(FORCE_BINS_N[:-1], FORCE_BINS_N[1:]):
+        x = res[(force >= lo) & (force < hi)]
+        q = np.percentile(x, [25, 50, 75]) if x.size else [np.nan] * 3
+        rows.append({"force_n": [lo, hi], "frames": int(x.size), "q25_mm": float(q[0]), "median_mm": float(q[1]),
+                     "q75_mm": float(q[2])})
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="a chunk policy: checkpoint directory or scripted:<mode>")
+    p.add_argument("--policy", help="a chunk policy: checkpoint directory or scripted:<mode>")
+    p.add_argument("--labels", metavar="STORE", help="print the operator's labels by force from an intervention store")
     p.add_argument("--corrector", help="a corrector checkpoint in the loop (fawam train --stage residual)")
     p.add_argument("--operator", choices=OPERATORS, help="a simulated operator in the loop")
     p.add_argument("--episodes", type=int, default=20)
@@ -91,6 +124,14 @@ def main() -> None:
     p.add_argument("--perturbation", action="store_true")
     p.add_argument("--json", help="write the per-episode records here")
     args = p.parse_args()
+    if args.labels:
+        print(f"{'force N':>10} {'frames':>6}  label along +x, mm: {'q25':>6} {'median':>6} {'q75':>6}")
+        for r in label_table(args.labels):
+            lo, hi = r["force_n"]
+            print(f"{lo:4.0f}-{hi:<5.0f} {r['frames']:6d}  {'':20}{r['q25_mm']:6.1f} {r['median_mm']:6.1f} {r['q75_mm']:6.1f}")
+        return
+    if not args.policy:
+        p.error("--policy is required (or --labels STORE)")
     size = policy_image_size(args.policy)
     kw = {} if size is None else {"image_width": int(size[0]), "image_height": int(size[1])}
     env = make_env("pivot_box", render=size is not None, perturbation=args.perturbation, **kw)
