@@ -81,8 +81,11 @@ def episode(env, policy, seed: int, corrector=None, operator: str | None = None)
     places = [p for _, p, _ in rec.rows if p is not None]
     # On the top, the finger pushed toward the stop (-x of the box) from where it first touched it.
     drag_mm = 1000.0 * max(0.0, top[0][1] - min(x for _, x in top)) if top else 0.0
+    first_x = next((x for _, p, x in rec.rows if p is not None), None)
     return {"seed": seed, "success": bool(status["success"]), "failure_reason": status["failure_reason"],
             "first_contact": places[0] if places else None, "last_contact": places[-1] if places else None,
+            # where along the box (its frame, mm from its centre; the end face's plane at +60) the finger first touched it
+            "first_contact_x_mm": None if first_x is None else 1000.0 * first_x,
             "top_s": len(top) / 30.0, "face_s": len(face) / 30.0, "top_drag_mm": drag_mm,
             "took_over": None if op is None else len(op.interventions)}
 
@@ -150,6 +153,10 @@ def main() -> None:
     by_place = collections.Counter(str(r["last_contact"]) for r in fails)
     reasons = {k: dict(collections.Counter(r["failure_reason"] for r in fails if str(r["last_contact"]) == k)) for k in by_place}
     never = sum(r["face_s"] == 0 for r in fails)
+    xs = [r["first_contact_x_mm"] for r in recs if r["first_contact_x_mm"] is not None]
+    if xs:
+        print(f"first contact along the box (mm from its centre, the face at +60): median {np.median(xs):.0f}, "
+              f"10-90 % {np.percentile(xs, 10):.0f} to {np.percentile(xs, 90):.0f}")
     print(f"successes {len(recs) - len(fails)}/{len(recs)}; failures by the last contact's place: "
           + ", ".join(f"{k} {v} {reasons[k]}" for k, v in by_place.most_common())
           + f"; never at the face {never}; pushed along the top > 10 mm {sum(r['top_drag_mm'] > 10 for r in fails)}")
