@@ -1,6 +1,6 @@
 """Where a chunk policy's Pivot Box episodes fail: on the box top, or at its end face. The first is
-a localisation error (the finger came down over the box instead of in front of its face, and
-pushed along the top), the second one of force or place at the face (jammed: pushed too hard or
+the base going the wrong way (the finger came down on the box instead of in front of its face,
+and pushed along the top), the second an error of force or place at the face (jammed: pushed too hard or
 too low; slid over the corner). A force-guided corrector sees the wrench, the base chunk and the
 wrist pose (fawam.models.residual), never the box: the second kind is what it can correct.
 
@@ -38,7 +38,7 @@ from fawam.sim import make_env
 from fawam.sim.operator import operator_seed
 from fawam.sim.recovery import OPERATORS, make_operator
 from fawam.sim.robot_io import SimRobot
-from fawam.sim.tasks.pivot_box import FINGER_DROP_M
+from fawam.sim.tasks.pivot_box import BOX_HALF, FINGER_RADIUS_M
 from fawam.suite import CONTACT_THRESHOLD_N
 
 LYING_RAD = np.deg2rad(20.0)    # the box still lies: contact behind the face's plane is on its top
@@ -62,8 +62,7 @@ class ContactRecorder:
         e = self.env.unwrapped
         forces = np.asarray(state["period_contact_force_n"])
         touching = forces.size > 0 and float(forces.max()) >= CONTACT_THRESHOLD_N
-        R = e.box_rotation()
-        x = float((e.tool_point_world([0.0, 0.0, -FINGER_DROP_M]) - e.data.xpos[e._box_body]) @ R[:, 0])
+        x = e.contact_gap()[0] + BOX_HALF[0] + FINGER_RADIUS_M     # the finger centre along the box, from its centre
         place = None
         if touching:
             place = "face" if e._finger_before_face() else ("top" if e.box_angle() < LYING_RAD else "face")
@@ -76,17 +75,15 @@ def episode(env, policy, seed: int, corrector=None, operator: str | None = None)
     rec = ContactRecorder(env, op)
     with ControlLoop(SimRobot(env), policy, corrector, RuntimeConfig(), hook=rec) as loop:
         status = loop.run(seed=seed).summary["status"]
-    top = [(t, x) for t, p, x in rec.rows if p == "top"]
-    face = [t for t, p, _ in rec.rows if p == "face"]
-    places = [p for _, p, _ in rec.rows if p is not None]
+    touches = [(p, x) for _, p, x in rec.rows if p is not None]
+    top = [x for p, x in touches if p == "top"]
     # On the top, the finger pushed toward the stop (-x of the box) from where it first touched it.
-    drag_mm = 1000.0 * max(0.0, top[0][1] - min(x for _, x in top)) if top else 0.0
-    first_x = next((x for _, p, x in rec.rows if p is not None), None)
+    drag_mm = 1000.0 * max(0.0, top[0] - min(top)) if top else 0.0
     return {"seed": seed, "success": bool(status["success"]), "failure_reason": status["failure_reason"],
-            "first_contact": places[0] if places else None, "last_contact": places[-1] if places else None,
+            "first_contact": touches[0][0] if touches else None, "last_contact": touches[-1][0] if touches else None,
             # where along the box (its frame, mm from its centre; the end face's plane at +60) the finger first touched it
-            "first_contact_x_mm": None if first_x is None else 1000.0 * first_x,
-            "top_s": len(top) / 30.0, "face_s": len(face) / 30.0, "top_drag_mm": drag_mm,
+            "first_contact_x_mm": 1000.0 * touches[0][1] if touches else None,
+            "top_s": len(top) / 30.0, "face_s": (len(touches) - len(top)) / 30.0, "top_drag_mm": drag_mm,
             "took_over": None if op is None else len(op.interventions)}
 
 

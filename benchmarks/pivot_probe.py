@@ -69,8 +69,7 @@ def main() -> None:
     face, latents, blocks = [], [], []
     for seed in range(args.first_seed, args.first_seed + args.episodes):
         obs, _ = env.reset(seed=seed)
-        e = env.unwrapped
-        face.append(float(e.data.xpos[e._box_body][0] + BOX_HALF[0]))
+        face.append(float(env.unwrapped.geometry()["box_pos"][0] + BOX_HALF[0]))
         policy.reset(seed)
         lat, hid = first_frame_features(policy, obs)
         latents.append(lat)
