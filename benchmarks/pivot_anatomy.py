@@ -6,7 +6,8 @@ wrist pose (fawam.models.residual), never the box: the second kind is what it ca
 
 Per episode, from the true scene at every 30 Hz step (a command hook that records, and passes on
 whatever an `--operator` in the loop sends): the finger's contacts, on the top (in contact, not in
-front of the end face, the box still lying: fawam.sim.tasks.pivot_box) or at the face; how far it
+front of the end face, the box still lying: fawam.sim.tasks.pivot_box), on the table in front of
+the face (farther than AT_FACE_M from it: the demonstrator's height touch) or at the face; how far it
 moved toward the stop while on the top; and the place of the last contact before the episode
 ended. Failures are counted by that place.
 
@@ -64,8 +65,10 @@ class ContactRecorder:
         touching = forces.size > 0 and float(forces.max()) >= CONTACT_THRESHOLD_N
         x = e.contact_gap()[0] + BOX_HALF[0] + FINGER_RADIUS_M     # the finger centre along the box, from its centre
         place = None
-        if touching:
-            place = "face" if e._finger_before_face() else ("top" if e.box_angle() < LYING_RAD else "face")
+        if touching:      # the table in front of the face: the demonstrator's touch (fawam.sim.tasks.pivot_box)
+            lying = e.box_angle() < LYING_RAD
+            place = "table" if lying and e._finger_before_face() and not e._finger_at_face() else (
+                "top" if lying and not e._finger_before_face() else "face")
         self.rows.append((float(e.t_s), place, x))
         return out
 
@@ -77,13 +80,15 @@ def episode(env, policy, seed: int, corrector=None, operator: str | None = None)
         status = loop.run(seed=seed).summary["status"]
     touches = [(p, x) for _, p, x in rec.rows if p is not None]
     top = [x for p, x in touches if p == "top"]
+    face = [x for p, x in touches if p == "face"]
     # On the top, the finger pushed toward the stop (-x of the box) from where it first touched it.
     drag_mm = 1000.0 * max(0.0, top[0] - min(top)) if top else 0.0
     return {"seed": seed, "success": bool(status["success"]), "failure_reason": status["failure_reason"],
             "first_contact": touches[0][0] if touches else None, "last_contact": touches[-1][0] if touches else None,
             # where along the box (its frame, mm from its centre; the end face's plane at +60) the finger first touched it
             "first_contact_x_mm": 1000.0 * touches[0][1] if touches else None,
-            "top_s": len(top) / 30.0, "face_s": (len(touches) - len(top)) / 30.0, "top_drag_mm": drag_mm,
+            "top_s": len(top) / 30.0, "face_s": len(face) / 30.0, "table_s": (len(touches) - len(top) - len(face)) / 30.0,
+            "top_drag_mm": drag_mm,
             "took_over": None if op is None else len(op.interventions)}
 
 
@@ -142,10 +147,10 @@ def main() -> None:
 
         corrector = LearnedCorrector.from_pretrained(args.corrector)
     recs = [episode(env, policy, s, corrector, args.operator) for s in range(args.first_seed, args.first_seed + args.episodes)]
-    print(f"{'seed':>8} {'ok':5} {'failure':12} {'first':5} {'last':5} {'top s':>5} {'face s':>6} {'drag mm':>7}")
+    print(f"{'seed':>8} {'ok':5} {'failure':12} {'first':5} {'last':5} {'top s':>5} {'table s':>7} {'face s':>6} {'drag mm':>7}")
     for r in recs:
         print(f"{r['seed']:>8} {r['success']!s:5} {str(r['failure_reason']):12} {str(r['first_contact']):5} "
-              f"{str(r['last_contact']):5} {r['top_s']:5.1f} {r['face_s']:6.1f} {r['top_drag_mm']:7.0f}")
+              f"{str(r['last_contact']):5} {r['top_s']:5.1f} {r['table_s']:7.1f} {r['face_s']:6.1f} {r['top_drag_mm']:7.0f}")
     fails = [r for r in recs if not r["success"]]
     by_place = collections.Counter(str(r["last_contact"]) for r in fails)
     reasons = {k: dict(collections.Counter(r["failure_reason"] for r in fails if str(r["last_contact"]) == k)) for k in by_place}

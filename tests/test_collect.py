@@ -118,3 +118,19 @@ def test_dart_noise_moves_the_executed_pose_and_keeps_the_expert_command_as_the_
     with pytest.raises(ValueError, match="collected with"):   # no mixing settings under one root
         collect("erase_whiteboard", 1, root, workers=1, progress=False, image_width=32, image_height=24,
                 action_noise_m=0.003)
+
+
+def test_pivot_demonstrations_record_the_experts_plan_and_an_earlier_plans_are_not_mixed_in(tmp_path):
+    import json
+
+    from fawam.data.store import META_DIGEST_KEY, meta_digest
+
+    root = tmp_path / "demos"
+    collect("pivot_box", 1, root, workers=1, progress=False, image_width=32, image_height=24)
+    path = root / "pivot_box" / "episode_000000"
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["expert_plan"] == "table_touch"
+    del meta["expert_plan"], meta[META_DIGEST_KEY]      # an episode of the first plan (the box-top touch)
+    (path / "meta.json").write_text(json.dumps({**meta, META_DIGEST_KEY: meta_digest(meta)}))
+    with pytest.raises(ValueError, match="expert_plan"):
+        collect("pivot_box", 2, root, workers=1, progress=False, image_width=32, image_height=24)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from fawam.collect.pool import collect_episodes, summary_notes
 from fawam.presets import COLLECT_PRESETS, get_preset
-from fawam.sim import TASK_NAMES
+from fawam.sim import TASK_NAMES, expert_plan
 from fawam.sim.experts import EXPERT_MODES
 from fawam.sim.rollout import expert_seed  # imports no mujoco: the parent never does
 from fawam.suite import DEFAULT_SUITE_VERSION
@@ -53,7 +53,8 @@ class DemoJob:
         return {"seed": self.first_seed + index, "expert_mode": self.mode, "perturbation": self.perturbation,
                 "suite_version": self.suite_version,
                 "image_size": {"width": self.image_width, "height": self.image_height},
-                **({"action_noise_m": self.action_noise_m} if self.action_noise_m else {})}  # older stores: none
+                **({"action_noise_m": self.action_noise_m} if self.action_noise_m else {}),  # older stores: none
+                **({"expert_plan": plan} if (plan := expert_plan(self.task)) else {})}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {}
@@ -75,7 +76,8 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
     std_m = job.action_noise_m * env.unwrapped.action_noise_scale     # the task scales it (Pivot Box: 1/3)
     noise = ActionNoise(std_m, ACTION_NOISE_TAU_S, seed, env.unwrapped.dt_s) if std_m > 0 else None
     meta = {"task": job.task, "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
-            "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m, "action_noise_std_m": std_m}
+            "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m, "action_noise_std_m": std_m,
+            **({"expert_plan": plan} if (plan := expert_plan(job.task)) else {})}
     rec = Recorder(env, seed=seed, mode=job.mode, index=index, meta=meta, wrench_hz=WRENCH_HZ, frame_hz=CONTROL_HZ)
     run_expert_episode(env, expert, seed, on_step=rec, noise=noise)
     t_sim = time.perf_counter() - t0

@@ -29,6 +29,7 @@ from pathlib import Path
 from fawam.presets import (COLLECT_PRESETS, EVAL_FIRST_SEED, INTERVENTION_EPISODES, INTERVENTION_PERTURBED_EPISODES,
                            get_preset)
 from fawam.reproduce.plan import Step, budget, interventions_root, paths, seed_root
+from fawam.sim import expert_plan
 from fawam.train.table import stage_entry
 
 TRACE_FILE = "trace.json"
@@ -93,7 +94,8 @@ def _check_collected(summaries: dict) -> dict:
 
 def _collect_done(step: Step, ctx: Context) -> bool:
     n = get_preset(COLLECT_PRESETS, ctx.cmd.preset).demos_per_task
-    return _store_complete(ctx.paths["demos"], ctx.tasks, n, "expert_mode", ctx.cmd.mode)
+    return all(_store_complete(ctx.paths["demos"], [t], n, "expert_mode", ctx.cmd.mode, expert_plan=expert_plan(t))
+               for t in ctx.tasks)
 
 
 def _collect(step: Step, ctx: Context) -> dict:

@@ -63,6 +63,17 @@ def make_expert(task: str, env, mode: str = "privileged", seed: int | None = Non
     return _resolve(task)[2](env, ExpertConfig(mode=mode, **expert_overrides), seed=seed)
 
 
+# A task expert's plan where it changed since its first one. Demonstration stores record it (meta
+# expert_plan) and a collection refuses to mix plans under one root. Pivot Box: the height found on
+# the table in front of the end face, not on the box top (fawam.sim.tasks.pivot_box).
+EXPERT_PLANS: dict[str, str] = {"pivot_box": "table_touch"}
+
+
+def expert_plan(task: str) -> str | None:
+    """The name of a task expert's current plan (EXPERT_PLANS; None: its first). Imports no task module."""
+    return EXPERT_PLANS.get(parse_task(task)[0])
+
+
 def register_envs() -> None:
     """Register each task's Gymnasium id in every suite version (idempotent). The entry points are
     strings, so MuJoCo and the task modules load only when `gym.make` builds an env; `import fawam`

@@ -52,6 +52,7 @@ from fawam.suite import CONTROL_HZ, WRENCH_HZ
 # the finger rolls down the face as the box turns (the privileged expert's sits 3 mm low at 8-18
 # degrees and succeeds), so the place is no longer judged.
 PLACE_UNTIL_RAD = np.deg2rad(5.0)
+AT_FACE_M = 0.01                      # the finger this near the end face (or nearer) is at it
 BOX_HALF = (0.06, 0.05, 0.035)      # lying: length along x, depth along y, thickness along z
 BOX_MASS_KG = 1.8
 BOX_DAMPING = 0.02                  # the sand inside dissipates: N s/m and N m s/rad on the free joint
@@ -168,11 +169,7 @@ class PivotBoxEnv(ContactTaskEnv):
         self.data.qvel[self._box_dof:self._box_dof + 6] = 0.0
         self.data.xfrc_applied[self._box_body] = 0.0
         self.model.geom_rgba[self._mark_geom] = MARK_LYING_RGBA
-        self._max_angle = 0.0
-        self._hold_s = 0.0
-        self._reached_stop = False
-        self._edge_gap = 0.0
-        self._shove_from_y = None
+        self._max_angle, self._hold_s, self._reached_stop, self._edge_gap, self._shove_from_y = 0.0, 0.0, False, 0.0, None
 
     def apply_perturbation(self, frac):
         # A hand shoves the box sideways: a stiff spring-damper (xfrc_applied at its centre of
@@ -238,8 +235,7 @@ class PivotBoxEnv(ContactTaskEnv):
 
     def geometry(self):
         return {"stop_x_m": float(self.stop_x), "box_pos": self.data.xpos[self._box_body].copy(),
-                "box_angle_rad": self.box_angle(), "box_half": np.array(BOX_HALF),
-                "table_z_m": 0.0}
+                "box_angle_rad": self.box_angle(), "box_half": np.array(BOX_HALF), "table_z_m": 0.0}
 
     # ---- the simulated operator's contact reference (fawam.sim.operator) ------------------------
     # The task's rules have no force band; the operator's follows the expert's plan: push 14 N
@@ -248,12 +244,12 @@ class PivotBoxEnv(ContactTaskEnv):
     # it eases at its 40), and want no push at all past 60 degrees, where the box must drop over
     # on its own. The band's edges move with that easing, so that the privileged expert's nominal
     # episode is never abnormal for longer than a reaction time. While the box still lies and the
-    # finger is over it (above its top face, or behind the end face's plane: the expert's touch on
-    # the box top), no push on the end face is wanted yet (lower edge 0): the approach, not lost contact.
+    # finger is over it (above its top face, or behind the end face's plane: a base touching the
+    # box top), no push on the end face is wanted yet (lower edge 0): the approach, not lost contact.
     @property
     def force_band_n(self) -> tuple[float, float]:
         a = self.box_angle()
-        if a < np.deg2rad(20.0) and not self._finger_before_face():
+        if a < np.deg2rad(20.0) and not self._finger_at_face():
             return (0.0, 16.5)
         lo = 5.0 if a < np.deg2rad(40.0) else (2.0 if a < np.deg2rad(60.0) else 0.0)
         return lo, (16.5 if a < np.deg2rad(52.0) else 12.0)
@@ -264,6 +260,10 @@ class PivotBoxEnv(ContactTaskEnv):
         R = self.box_rotation()
         rel = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M]) - self.data.xpos[self._box_body]
         return bool(rel @ R[:, 0] > BOX_HALF[0] - FINGER_RADIUS_M and rel @ R[:, 2] < BOX_HALF[2])
+
+    def _finger_at_face(self) -> bool:
+        """Privileged: before the end face, within AT_FACE_M of it (a contact farther out is the table)."""
+        return self._finger_before_face() and self.contact_gap()[0] < AT_FACE_M
 
     @property
     def nominal_force_n(self) -> float:
@@ -285,8 +285,8 @@ class PivotBoxEnv(ContactTaskEnv):
         by itself and the place no longer matters (0), nor does it before the finger is at the face."""
         R = self.box_rotation()
         finger = self.tool_point_world([0.0, 0.0, -FINGER_DROP_M])
-        if self.box_angle() >= PLACE_UNTIL_RAD or not self._finger_before_face():
-            return 0.0, R[:, 2].copy()      # turned, or not at the face yet (over the box: the touch)
+        if self.box_angle() >= PLACE_UNTIL_RAD or not self._finger_at_face():
+            return 0.0, R[:, 2].copy()      # turned, or not at the face yet (over the box, on the table)
         h = (finger - self.data.xpos[self._box_body]) @ R[:, 2]
         return float(h - (PivotBoxExpert.contact_height_m - BOX_HALF[2])), R[:, 2].copy()
 
@@ -297,7 +297,8 @@ class PivotBoxExpert(Expert):
     The finger target lives in the pivot frame: pivot edge P (x, z), angle theta, and the finger
     centre at (L + r - depth, contact height) in the lying box's frame rotated by theta.
     With force feedback (privileged, noisy_force):
-      - it first touches the box top to find its height (the contact height is relative to it),
+      - it first touches the table in front of the end face (on the way to it) to find its height;
+        a box-top touch led learned bases along the top, not to the face (docs/results/pivot_anatomy),
       - the depth is an admittance on the measured force along the end-face normal,
       - when the box stops against the stop, the pivot edge is read off the finger's own pose,
       - the box angle is read off the finger pose too; theta never runs more than 8 degrees
@@ -321,6 +322,7 @@ class PivotBoxExpert(Expert):
     late_speed_m_s = 0.01
     clearance_m = 0.02
     touch_n, touch_speed_m_s = 2.0, 0.03
+    touch_ahead_m = 0.035            # the table touch, this far in front of the finger at the face
     drop_from_rad = np.deg2rad(50.0)
     drop_n = 3.0           # past drop_from_rad, a normal force below this: the box has dropped
     stood_rad = np.deg2rad(75.0)     # resumed by the operator: the box seen this far up has stood
@@ -342,8 +344,7 @@ class PivotBoxExpert(Expert):
         self.pivot = np.array([g["stop_x_m"], g["table_z_m"]])   # (x, z) of the pivot edge
         face_x = g["box_pos"][0] + g["box_half"][0]
         self.start = np.array([face_x + self.r + self.clearance_m, g["table_z_m"] + self.contact_height_m])
-        self.touch_x = face_x - 0.015
-        self.top_z = g["table_z_m"] + 2 * g["box_half"][2]
+        self.touch_x, self.table_z = face_x + self.r + self.touch_ahead_m, float(g["table_z_m"])
         self.target = obs["proprio"][:3].astype(np.float64).copy()
         self.phase = "approach" if self.cfg.force_feedback else "approach_face"
         self.theta = 0.0
@@ -356,7 +357,7 @@ class PivotBoxExpert(Expert):
 
     def on_resume(self, obs):
         """The plan's frame: the true one shifted by the hidden grip offset (finger vs wrist pose,
-        what the box-top touch measures). Box past `stood_rad`: lift off; turning, or at the stop
+        what the table touch measures). Box past `stood_rad`: lift off; turning, or at the stop
         with the finger on its face: follow its arc; at the face within `resume_place_tol_m` of
         push height: push on; elsewhere (lifting 1.5 cm in place overshot the corner): to the face.
         Depth and trim start at the held target."""
@@ -364,11 +365,10 @@ class PivotBoxExpert(Expert):
         e = env.tool_pose()[:3] + finger - env.tool_point_world(finger)
         box, edge, angle, held = env.geometry()["box_pos"], env.pivot_edge(), env.box_angle(), env.held_target()[:3]
         self.sees_box, self.y, self.target = True, float(box[1]), held.copy()
-        self.top_z = float(box[2] + BOX_HALF[2] + e[2])
         self.pivot = np.array([env.stop_x + e[0], edge[2] + e[2]])
         face_x = float(edge[0] + 2 * BOX_HALF[0] + e[0])    # the end face of the box lying on its edge
         self.start = np.array([face_x + self.r + self.clearance_m, self.pivot[1] + self.contact_height_m])
-        self.touch_x = face_x - 0.015
+        self.touch_x, self.table_z = face_x + self.r + self.touch_ahead_m, float(self.pivot[1])
         at_face = env._finger_before_face() and env.contact_gap()[0] < self.clearance_m
         if angle > self.stood_rad:
             self.phase = "release"
@@ -410,8 +410,8 @@ class PivotBoxExpert(Expert):
     def planned_force_world(self) -> np.ndarray:
         """The force the plan expects from the box on the finger (world, along the planned end-face
         normal), scaled by how far the planned depth has reached the nominal push depth."""
-        if self.phase == "touch":   # the box top where the plan's geometry puts it: a chunk feels it there
-            depth = self.top_z + self.r + FINGER_DROP_M - self.target[2]
+        if self.phase == "touch":   # the table where the plan's geometry puts it: a chunk feels it there
+            depth = self.table_z + self.r + FINGER_DROP_M - self.target[2]
             return np.array([0.0, 0.0, max(depth, 0.0) * self.env.press_stiffness_n_per_m])
         if self.phase not in ("push", "pivot"):
             return np.zeros(3)
@@ -425,17 +425,17 @@ class PivotBoxExpert(Expert):
         f_n = float(measured_force_world(obs) @ normal)
         force_des = self.push_n if self.theta < self.gentle_from_rad else self.gentle_n
         nominal = force_des / env.press_stiffness_n_per_m
-        if self.phase == "approach":   # with feedback: touch the box top first to find its height
-            above = np.array([self.touch_x, self.y, self.top_z + self.r + FINGER_DROP_M + 0.02])
+        if self.phase == "approach":   # with feedback: touch the table ahead of the face to find its height
+            above = np.array([self.touch_x, self.y, self.table_z + self.r + FINGER_DROP_M + 0.02])
             if self._move_to(above, self.approach_speed_m_s):
                 self.phase = "touch"
         elif self.phase == "touch":
             self.target[2] -= self.touch_speed_m_s * dt
             if measured_force_world(obs)[2] > self.touch_n:
-                self.top_z = env.tool_pose()[2] - FINGER_DROP_M - self.r
-                self.pivot[1] = self.top_z - 2 * self.geo["box_half"][2]
+                self.table_z = env.tool_pose()[2] - FINGER_DROP_M - self.r
+                self.pivot[1] = self.table_z
                 self.start[1] = self.pivot[1] + self.contact_height_m
-                self.target[2] = self.top_z + self.r + FINGER_DROP_M + 0.008
+                self.target[2] = self.table_z + self.r + FINGER_DROP_M + 0.005
                 self.phase = "approach_face"
         elif self.phase == "approach_face":
             above = np.array([self.start[0], self.y, max(self.start[1] + FINGER_DROP_M, self.target[2])])
