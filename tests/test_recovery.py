@@ -201,5 +201,9 @@ def test_a_base_that_stalls_or_drifts_away_after_contact_is_abnormal():
     assert op.abnormal(5.0) != "stalled"                                # in contact again
     op._last_touch_t, gap["m"] = e.t_s, -cfg.away_m - 0.01
     assert op.abnormal(0.0) == "lost"                                   # far past the end face
-    gap["m"] = -0.025
-    assert op.abnormal(0.0) is None                                      # the expert's own touch sits here
+    # Over the box, 2.5 cm past the end face's plane and not touching: lost too. The task wants a
+    # push from the reset on (its nominal force), though its band wants none off the face; the
+    # demonstrator never goes there (it touches the table), and a perturbed FAWAM episode that
+    # passed over the box without a touch timed out unnoticed before (docs/results/pivot_anatomy).
+    op._last_touch_t, gap["m"] = None, -0.025
+    assert e.force_band_n[0] == 0.0 and op.abnormal(0.0) == "lost"

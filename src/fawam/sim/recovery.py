@@ -17,7 +17,8 @@ Abnormal contact: the press operator's kinds (over, under, lost, place), and
            box falling back as the finger slides over its corner, which the force band cannot see
            while the finger is off the end face)
   lost     also past the surface by more than `near_gap_m` where the band wants no force, once the
-           task has wanted contact (Pivot Box: the finger slid over the box's top corner); and, once
+           task has wanted a push (Pivot Box: the finger slid over the box's top corner, or passed
+           over the box without touching it); and, once
            contact was made, past it by more than `away_m` while the task wants a push (Pivot Box:
            a base pressing on the box top and drifting over it, away from the end face)
   stalled  contact was made, the task wants a push, there has been none for `stall_s` and the
@@ -106,7 +107,7 @@ class RecoveryOperator(InterventionOperator):
         self.expert = None
         self.weight = 0.0                  # the expert's share of the command (1 holding, fading on hand-back)
         self._peak = 0.0
-        self._contact_phase = False           # the task has wanted contact (its band's lower edge > 0) since the reset
+        self._contact_phase = False           # the task has wanted a push (nominal force > 0) since the reset
         self._last_touch_t: float | None = None   # the last tick in contact (None: no contact yet)
         self._trend: deque = deque()          # (t_s, force N) of the last trend_s
         self._nominal_s = 0.0
@@ -143,7 +144,8 @@ class RecoveryOperator(InterventionOperator):
         touched = np.asarray(info["wrench_t_s"])[np.asarray(info["contact_force_n"]) >= CONTACT_THRESHOLD_N]
         if touched.size and touched.max() > 0:
             self._last_touch_t = float(touched.max())
-        self._contact_phase |= self.band()[0] > 0
+        # (its nominal force, not the band's lower edge: Pivot's band wants no push off the face)
+        self._contact_phase |= float(self.env.nominal_force_n) > 0
         super().observe(info)
         if self.phase != HOLDING or self.expert is None:
             return
