@@ -1,7 +1,7 @@
 """Where a chunk policy's Pivot Box episodes fail: on the box top, or at its end face. The first is
 the base going the wrong way (the finger came down on the box instead of in front of its face,
-and pushed along the top), the second an error of force or place at the face (jammed: pushed too hard or
-too low; slid over the corner). A force-guided corrector sees the wrench, the base chunk and the
+and pushed along the top), the second an error of force or place at the face (jammed: pushed too
+hard or too low; slid over the corner). A force-guided corrector sees the wrench, the base chunk and the
 wrist pose (fawam.models.residual), never the box: the second kind is what it can correct.
 
 Per episode, from the true scene at every 30 Hz step (a command hook that records, and passes on

@@ -77,16 +77,13 @@ def test_the_operator_sees_nothing_abnormal_along_the_privileged_experts_episode
     assert {0.0, 5.0, 2.0} <= bands        # over the box: none wanted; on the face: 5 N, easing: 2 N
 
 
-
 def test_the_force_feedback_expert_finds_the_height_on_the_table_in_front_of_the_face():
     # Its first contact is the table ahead of the end face, not the box top (on the way to the face:
     # bases trained on a box-top touch went on along the top, docs/results/pivot_anatomy), and the
     # push then starts at the contact height above the table it felt.
     env = PivotBoxEnv(render=False)
     expert = PivotBoxExpert(env, ExpertConfig(mode="privileged"), seed=expert_seed(500007))
-    first = {}
-
-    op = InterventionOperator(env, seed=1)
+    first, op = {}, InterventionOperator(env, seed=1)
 
     def on_step(obs, action, info):
         if action is not None and not first and env._last["contact_force_n"][-1] > 1.0:

@@ -68,8 +68,8 @@ class RecoveryConfig(OperatorConfig):
     # Once contact was made: past the surface this far is astray, and no contact this long is
     # stalled. The privileged expert's first plan touched the Pivot box top 2.5 cm behind the end
     # face, and its way from that touch to the face took 0.9-1.3 s without contact (measured, 1 Hz
-    # chunks; its table touch now is on the way to the face), so a stalled call can come while a base is on that way (the expert then resumes
-    # it). The resumed expert needs up to 0.9 s to reach the face; at 0.8 and 1 s it came 0.05-0.1
+    # chunks; its table touch now is on the way to the face), so a stalled call can come while a
+    # base is on that way (the expert then resumes it). The resumed expert needs up to 0.9 s to reach the face; at 0.8 and 1 s it came 0.05-0.1
     # s too late for the suite's 2 s no-contact rule (measured on a FAWAM v1 base).
     away_m: float = 0.04
     stall_s: float = 0.6

@@ -368,7 +368,6 @@ class PivotBoxExpert(Expert):
         self.pivot = np.array([env.stop_x + e[0], edge[2] + e[2]])
         face_x = float(edge[0] + 2 * BOX_HALF[0] + e[0])    # the end face of the box lying on its edge
         self.start = np.array([face_x + self.r + self.clearance_m, self.pivot[1] + self.contact_height_m])
-        self.touch_x, self.table_z = face_x + self.r + self.touch_ahead_m, float(self.pivot[1])
         at_face = env._finger_before_face() and env.contact_gap()[0] < self.clearance_m
         if angle > self.stood_rad:
             self.phase = "release"
