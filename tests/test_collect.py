@@ -129,7 +129,7 @@ def test_pivot_demonstrations_record_the_experts_plan_and_an_earlier_plans_are_n
     collect("pivot_box", 1, root, workers=1, progress=False, image_width=32, image_height=24)
     path = root / "pivot_box" / "episode_000000"
     meta = json.loads((path / "meta.json").read_text())
-    assert meta["expert_plan"] == "table_touch_rise"
+    assert meta["expert_plan"] == "table_touch"
     del meta["expert_plan"], meta[META_DIGEST_KEY]      # an episode of the first plan (the box-top touch)
     (path / "meta.json").write_text(json.dumps({**meta, META_DIGEST_KEY: meta_digest(meta)}))
     with pytest.raises(ValueError, match="expert_plan"):

@@ -65,9 +65,8 @@ def make_expert(task: str, env, mode: str = "privileged", seed: int | None = Non
 
 # A task expert's plan where it changed since its first one. Demonstration stores record it (meta
 # expert_plan) and a collection refuses to mix plans under one root. Pivot Box: the height found on
-# the table in front of the end face, not on the box top, and the finger raised there before it
-# moves to the face ("table_touch" moved up and along at once; fawam.sim.tasks.pivot_box).
-EXPERT_PLANS: dict[str, str] = {"pivot_box": "table_touch_rise"}
+# the table in front of the end face, not on the box top (fawam.sim.tasks.pivot_box).
+EXPERT_PLANS: dict[str, str] = {"pivot_box": "table_touch"}
 
 
 def expert_plan(task: str) -> str | None:

@@ -297,8 +297,8 @@ class PivotBoxExpert(Expert):
     The finger target lives in the pivot frame: pivot edge P (x, z), angle theta, and the finger
     centre at (L + r - depth, contact height) in the lying box's frame rotated by theta.
     With force feedback (privileged, noisy_force):
-      - it first touches the table in front of the end face to find its height, rises there and
-        pushes on at that height (a box-top touch led bases along the top; docs/results/pivot_anatomy),
+      - it first touches the table in front of the end face (on the way to it) to find its height;
+        a box-top touch led learned bases along the top, not to the face (docs/results/pivot_anatomy),
       - the depth is an admittance on the measured force along the end-face normal,
       - when the box stops against the stop, the pivot edge is read off the finger's own pose,
       - the box angle is read off the finger pose too; theta never runs more than 8 degrees
@@ -433,8 +433,7 @@ class PivotBoxExpert(Expert):
             if measured_force_world(obs)[2] > self.touch_n:
                 self.table_z = env.tool_pose()[2] - FINGER_DROP_M - self.r
                 self.pivot[1] = self.table_z
-                self.start = np.array([self.touch_x, self.table_z + self.contact_height_m])
-                self.depth = float(self.pivot[0] + self.L + self.r - self.touch_x)
+                self.start[1] = self.pivot[1] + self.contact_height_m
                 self.target[2] = self.table_z + self.r + FINGER_DROP_M + 0.005
                 self.phase = "approach_face"
         elif self.phase == "approach_face":
