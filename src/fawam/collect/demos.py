@@ -54,7 +54,12 @@ class DemoJob:
                 "suite_version": self.suite_version,
                 "image_size": {"width": self.image_width, "height": self.image_height},
                 **({"action_noise_m": self.action_noise_m} if self.action_noise_m else {}),  # older stores: none
-                **({"expert_plan": plan} if (plan := expert_plan(self.task)) else {})}
+                **self.plan_meta()}
+
+    def plan_meta(self) -> dict:
+        """The expert's plan where its task's changed since the first (fawam.sim.EXPERT_PLANS)."""
+        plan = expert_plan(self.task)
+        return {"expert_plan": plan} if plan else {}
 
     def summary_extra(self, metas: list[dict]) -> dict:
         return {}
@@ -77,7 +82,7 @@ def collect_demo_episode(env, job: DemoJob, index: int) -> dict:
     noise = ActionNoise(std_m, ACTION_NOISE_TAU_S, seed, env.unwrapped.dt_s) if std_m > 0 else None
     meta = {"task": job.task, "provenance": {**job.provenance, "mujoco_version": mujoco.__version__},
             "expert_seed": expert_seed(seed), "action_noise_m": job.action_noise_m, "action_noise_std_m": std_m,
-            **({"expert_plan": plan} if (plan := expert_plan(job.task)) else {})}
+            **job.plan_meta()}
     rec = Recorder(env, seed=seed, mode=job.mode, index=index, meta=meta, wrench_hz=WRENCH_HZ, frame_hz=CONTROL_HZ)
     run_expert_episode(env, expert, seed, on_step=rec, noise=noise)
     t_sim = time.perf_counter() - t0
