@@ -152,3 +152,18 @@ def test_a_corrector_taught_by_another_operator_is_set_aside_not_resumed(tmp_pat
     dest = _set_aside_other_teacher(run)
     assert dest == tmp_path / f"residual.operator-{'0' * 16}" and (dest / "run.json").is_file() and not run.exists()
     assert _set_aside_other_teacher(tmp_path / "missing") is None               # nothing trained yet
+
+
+def test_the_operators_id_changes_with_its_revision_and_the_experts_plans(monkeypatch):
+    import fawam.sim as sim
+    from fawam.sim import recovery
+
+    base = recovery.operator_id("recovery")
+    assert recovery.operator_id("recovery") == base and recovery.operator_id("press") != base
+    with monkeypatch.context() as m:
+        m.setitem(recovery.OPERATOR_REVISIONS, "recovery", recovery.OPERATOR_REVISIONS["recovery"] + 1)
+        assert recovery.operator_id("recovery") != base
+    with monkeypatch.context() as m:
+        m.setitem(sim.EXPERT_PLANS, "pivot_box", "another plan")
+        assert recovery.operator_id("recovery") != base
+    assert recovery.operator_id("recovery") == base

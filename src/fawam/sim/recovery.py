@@ -54,6 +54,10 @@ from fawam.suite import CONTACT_THRESHOLD_N
 
 RECOVERY_KINDS = ("over", "under", "lost", "place", "regress", "stalled")
 OPERATORS = ("recovery", "press")        # `fawam collect --interventions --operator`
+# What an operator does beyond its config, in its id (operator_id): bumped when its code changes
+# what it does with the same config. recovery 2: the contact phase starts with the task's nominal
+# force (a Pivot base passing over the box untouched is lost again).
+OPERATOR_REVISIONS = {"recovery": 2, "press": 1}
 
 
 @dataclass(frozen=True)
@@ -240,12 +244,18 @@ def operator_config(name: str) -> OperatorConfig:
 
 
 def operator_id(name: str = "recovery") -> str:
-    """The content id of operator `name`'s default config: intervention episodes record it, and a
-    store or a record made by an operator with another config is not mixed with this one's."""
+    """The content id of operator `name`: its default config, its revision (OPERATOR_REVISIONS) and,
+    for the recovering operator, which drives the task's expert, the experts' plans
+    (fawam.sim.EXPERT_PLANS). Intervention episodes record it, and a store, a corrector or a record
+    made by another operator is not mixed with this one's."""
     import hashlib
     import json
 
-    d = operator_config(name).to_dict()
+    from fawam.sim import EXPERT_PLANS
+
+    d = {"config": operator_config(name).to_dict(), "revision": OPERATOR_REVISIONS[name]}
+    if name == "recovery":
+        d["expert_plans"] = EXPERT_PLANS
     return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
