@@ -122,9 +122,9 @@ def _interventions_done(step: Step, ctx: Context) -> bool:
 
 
 def _operator_id() -> str:
-    from fawam.reproduce.records import operator_id
+    from fawam.sim.recovery import operator_id
 
-    return operator_id()
+    return operator_id("recovery")
 
 
 def _set_aside_other_operator(root: Path) -> Path | None:
